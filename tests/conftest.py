@@ -1,0 +1,25 @@
+"""Shared pytest configuration.
+
+Library code is tested with implicit rank promotion turned into an error, so that a silent
+broadcast of mismatched shapes fails loudly. MuJoCo MJX itself relies on rank promotion, so tests
+that run MJX carry the `mjx` marker and run with promotion allowed.
+"""
+
+import os
+
+# Tests run on the CPU even where a GPU is visible; keep XLA from grabbing all host threads twice.
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "mjx: runs MuJoCo MJX (rank promotion allowed)")
+
+
+@pytest.fixture(autouse=True)
+def _rank_promotion(request):
+    mode = "allow" if request.node.get_closest_marker("mjx") else "raise"
+    with jax.numpy_rank_promotion(mode):
+        yield
