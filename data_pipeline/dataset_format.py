@@ -384,16 +384,19 @@ def read_episode(path: str | os.PathLike, fields: Iterable[str] | None = None) -
             out["attrs"] = {name: _python_scalar(value) for name, value in f.attrs.items()}
         except (OSError, ValueError, KeyError) as error:
             raise DatasetError([Problem(file, "attrs", f"cannot read attributes ({error})")]) from error
+        problems = []
         for name in wanted:
             key = HDF5_PATHS[name]
-            if key not in f:
-                if name in REQUIRED_ARRAYS:
-                    raise DatasetError([Problem(file, "/" + key, "missing dataset")])
-                continue
             try:
+                if key not in f:
+                    if name in REQUIRED_ARRAYS:
+                        problems.append(Problem(file, "/" + key, "missing dataset"))
+                    continue
                 out[name] = f[key][()]
-            except (OSError, ValueError, KeyError, TypeError) as error:
-                raise DatasetError([Problem(file, "/" + key, f"cannot read data ({error})")]) from error
+            except (OSError, ValueError, KeyError, TypeError, RuntimeError) as error:
+                problems.append(Problem(file, "/" + key, f"cannot read data ({error})"))
+    if problems:
+        raise DatasetError(problems)
     return out
 
 
@@ -455,39 +458,35 @@ def write_objects_table(dataset_dir: str | os.PathLike, rows: list[dict]) -> Non
     atomic_write_bytes(Path(dataset_dir) / OBJECTS_FILE, buffer.getvalue().encode("utf-8"))
 
 
-def _parse_float(text: str) -> float:
-    value = float(text)
-    return value
+def parse_objects_table(dataset_dir: str | os.PathLike) -> tuple[list[dict], list[Problem]]:
+    """Read `dataset_dir/objects.csv` leniently: (typed rows, every problem found).
 
-
-def read_objects_table(dataset_dir: str | os.PathLike) -> list[dict]:
-    """Read `dataset_dir/objects.csv` into typed dicts.
-
-    Required and known float columns become floats; empty optional cells become None; `ood_pair`
-    stays a string (None when empty). An extra column becomes float when every non-empty cell of it
-    parses as a float, otherwise it stays a string.
-    Raises DatasetError listing every missing column, empty required cell and unparsable number.
+    Typing as in `read_objects_table`; a cell that cannot be parsed becomes None and is reported.
+    Also reports malformed and duplicate object ids and rows with more cells than the header.
     """
     path = Path(dataset_dir) / OBJECTS_FILE
     if not path.is_file():
-        raise DatasetError([Problem(OBJECTS_FILE, "file", "missing")])
-    with open(path, newline="", encoding="utf-8") as f:
-        reader = csv.DictReader(f)
-        columns = list(reader.fieldnames or [])
-        raw_rows = list(reader)
+        return [], [Problem(OBJECTS_FILE, "file", "missing")]
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            columns = list(reader.fieldnames or [])
+            raw_rows = list(reader)
+    except (UnicodeDecodeError, csv.Error) as error:
+        return [], [Problem(OBJECTS_FILE, "file", f"not a UTF-8 CSV ({error})")]
     problems = [Problem(OBJECTS_FILE, c, "missing column") for c in REQUIRED_COLUMNS if c not in columns]
     if problems:
-        raise DatasetError(problems)
-    extra = [c for c in columns if c not in REQUIRED_COLUMNS + OPTIONAL_FLOAT_COLUMNS + OPTIONAL_STR_COLUMNS]
+        return [], problems
+    known = REQUIRED_COLUMNS + OPTIONAL_FLOAT_COLUMNS + OPTIONAL_STR_COLUMNS
     extra_is_float = {}
-    for column in extra:
-        cells = [r[column] for r in raw_rows if r.get(column) not in (None, "")]
+    for column in (c for c in columns if c not in known):
+        cells = [r[column].strip() for r in raw_rows if (r.get(column) or "").strip()]
         try:
-            [_parse_float(c) for c in cells]
+            [float(c) for c in cells]
             extra_is_float[column] = bool(cells)
         except ValueError:
             extra_is_float[column] = False
-    rows = []
+    rows, seen = [], set()
     for i, raw in enumerate(raw_rows):
         row: dict[str, Any] = {}
         if None in raw:
@@ -498,18 +497,39 @@ def read_objects_table(dataset_dir: str | os.PathLike) -> list[dict]:
             if column in REQUIRED_COLUMNS and text == "":
                 problems.append(Problem(OBJECTS_FILE, field, "missing value"))
                 row[column] = None
-                continue
-            if text == "":
+            elif text == "":
                 row[column] = None
             elif column in REQUIRED_FLOAT_COLUMNS or column in OPTIONAL_FLOAT_COLUMNS or extra_is_float.get(column):
                 try:
-                    row[column] = _parse_float(text)
+                    row[column] = float(text)
                 except ValueError:
                     problems.append(Problem(OBJECTS_FILE, field, f"{text!r} is not a number"))
                     row[column] = None
             else:
                 row[column] = text
+        object_id = row.get("object_id")
+        if object_id is not None:
+            if not ID_PATTERN.match(object_id):
+                problems.append(
+                    Problem(OBJECTS_FILE, f"row {i + 1}.object_id", f"{object_id!r} must match {ID_PATTERN.pattern}")
+                )
+            if object_id in seen:
+                problems.append(Problem(OBJECTS_FILE, f"row {i + 1}.object_id", f"duplicate {object_id!r}"))
+            seen.add(object_id)
         rows.append(row)
+    return rows, problems
+
+
+def read_objects_table(dataset_dir: str | os.PathLike) -> list[dict]:
+    """Read `dataset_dir/objects.csv` into typed dicts, one per object, in file order.
+
+    Required and known float columns become floats; empty optional cells become None; `ood_pair`
+    stays a string (None when empty). An extra column becomes float when every non-empty cell of it
+    parses as a float, otherwise it stays a string.
+    Raises DatasetError listing every missing column, empty required cell, unparsable number and
+    bad or duplicate id.
+    """
+    rows, problems = parse_objects_table(dataset_dir)
     if problems:
         raise DatasetError(problems)
     return rows

@@ -1,0 +1,192 @@
+"""Seeded data splits for the three evaluation protocols (paper: "Evaluation Protocol").
+
+- in_distribution: episodes of all objects shuffled and cut ~8:1:1 (an object's episodes may land
+  in every subset);
+- held_out_object: within each category, objects are allocated to train / val / test by the
+  integer allocation closest to 8:1:1 with at least one object in each subset;
+- one_shot: one random object per category trains; every other object is tested (no val).
+
+Objects with an `ood_pair` tag are reserved for the out-of-distribution evaluation: with
+`ood="exclude"` (default) they are in no subset, with `ood="test"` all their episodes join test.
+The same (protocol, seed, objects, episodes) always gives the same split; objects are sorted by id
+before any random choice, so the row order of objects.csv does not matter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import numpy as np
+
+SPLIT_PROTOCOLS = ("in_distribution", "held_out_object", "one_shot")
+OOD_MODES = ("exclude", "test")
+RATIO = (0.8, 0.1, 0.1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Split:
+    """Episode indices (sorted int64 arrays) and object ids (sorted tuples) per subset."""
+
+    protocol: str
+    seed: int
+    train: np.ndarray
+    val: np.ndarray
+    test: np.ndarray
+    train_objects: tuple[str, ...]
+    val_objects: tuple[str, ...]
+    test_objects: tuple[str, ...]
+    ood_objects: tuple[str, ...]
+
+    def __post_init__(self):
+        if self.protocol not in SPLIT_PROTOCOLS:
+            raise ValueError(f"protocol={self.protocol!r}, expected one of {SPLIT_PROTOCOLS}")
+
+    def summary(self) -> dict:
+        return {
+            name: {"episodes": int(getattr(self, name).size), "objects": len(getattr(self, f"{name}_objects"))}
+            for name in ("train", "val", "test")
+        }
+
+
+def held_out_allocation(n_objects: int, category: str = "?") -> tuple[int, int, int]:
+    """(train, val, test) object counts closest to 8:1:1 with each >= 1 (squared error; ties: more test,
+    then more train). Raises ValueError naming the category when it has fewer than three objects."""
+    if n_objects < 3:
+        raise ValueError(
+            f"category {category!r} has {n_objects} object(s); the held-out-object split needs at least 3 "
+            "(one each for train, validation and test)"
+        )
+    target = np.asarray(RATIO) * n_objects
+    best = None
+    for n_val in range(1, n_objects - 1):
+        for n_test in range(1, n_objects - n_val):
+            n_train = n_objects - n_val - n_test
+            err = float(np.sum((np.array([n_train, n_val, n_test]) - target) ** 2))
+            key = (round(err, 9), -n_test, -n_train)
+            if best is None or key < best[0]:
+                best = (key, (n_train, n_val, n_test))
+    return best[1]
+
+
+def _rng(protocol: str, seed: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), SPLIT_PROTOCOLS.index(protocol)])
+
+
+def _prepare(objects: Sequence[dict], episode_object_ids: Sequence[str], ood: str):
+    if ood not in OOD_MODES:
+        raise ValueError(f"ood={ood!r}, expected one of {OOD_MODES}")
+    ids = [r["object_id"] for r in objects]
+    if len(set(ids)) != len(ids):
+        raise ValueError("objects contain duplicate object_id values")
+    unknown = sorted(set(episode_object_ids) - set(ids))
+    if unknown:
+        raise ValueError(f"episodes refer to objects not in the objects table: {unknown[:5]}")
+    ood_ids = sorted(r["object_id"] for r in objects if r.get("ood_pair"))
+    by_category: dict[str, list[str]] = {}
+    for r in sorted(objects, key=lambda r: r["object_id"]):
+        if not r.get("ood_pair"):
+            by_category.setdefault(r["category"], []).append(r["object_id"])
+    episode_object_ids = np.asarray(list(episode_object_ids), dtype=object)
+    return by_category, ood_ids, episode_object_ids
+
+
+def _episodes_of(episode_object_ids: np.ndarray, object_ids) -> np.ndarray:
+    wanted = set(object_ids)
+    return np.array([i for i, o in enumerate(episode_object_ids) if o in wanted], dtype=np.int64)
+
+
+def _finish(protocol, seed, train_ids, val_ids, test_ids, ood_ids, episode_object_ids, ood) -> Split:
+    if ood == "test":
+        test_ids = list(test_ids) + list(ood_ids)
+    return Split(
+        protocol=protocol,
+        seed=int(seed),
+        train=_episodes_of(episode_object_ids, train_ids),
+        val=_episodes_of(episode_object_ids, val_ids),
+        test=_episodes_of(episode_object_ids, test_ids),
+        train_objects=tuple(sorted(train_ids)),
+        val_objects=tuple(sorted(val_ids)),
+        test_objects=tuple(sorted(test_ids)),
+        ood_objects=tuple(ood_ids),
+    )
+
+
+def held_out_object_split(objects, episode_object_ids, seed: int, ood: str = "exclude") -> Split:
+    """Object-level split within each category (see `held_out_allocation`)."""
+    by_category, ood_ids, episode_objects = _prepare(objects, episode_object_ids, ood)
+    allocations = {c: held_out_allocation(len(ids), c) for c, ids in sorted(by_category.items())}
+    rng = _rng("held_out_object", seed)
+    train, val, test = [], [], []
+    for category in sorted(by_category):
+        n_train, n_val, n_test = allocations[category]
+        ids = by_category[category]
+        shuffled = [ids[i] for i in rng.permutation(len(ids))]
+        test += shuffled[:n_test]
+        val += shuffled[n_test : n_test + n_val]
+        train += shuffled[n_test + n_val :]
+    return _finish("held_out_object", seed, train, val, test, ood_ids, episode_objects, ood)
+
+
+def one_shot_split(objects, episode_object_ids, seed: int, ood: str = "exclude") -> Split:
+    """One random object per category trains; all other objects are tested; val is empty."""
+    by_category, ood_ids, episode_objects = _prepare(objects, episode_object_ids, ood)
+    rng = _rng("one_shot", seed)
+    train, test = [], []
+    for category in sorted(by_category):
+        ids = by_category[category]
+        if len(ids) < 2:
+            raise ValueError(f"category {category!r} has {len(ids)} object(s); one-shot needs at least 2")
+        pick = int(rng.integers(len(ids)))
+        train.append(ids[pick])
+        test += [o for i, o in enumerate(ids) if i != pick]
+    return _finish("one_shot", seed, train, [], test, ood_ids, episode_objects, ood)
+
+
+def in_distribution_split(objects, episode_object_ids, seed: int, ood: str = "exclude") -> Split:
+    """Episode-level split of all non-OOD episodes: round(N/10) val, round(N/10) test (>= 1 each when
+    N >= 3), the rest train."""
+    by_category, ood_ids, episode_objects = _prepare(objects, episode_object_ids, ood)
+    pool = _episodes_of(episode_objects, [o for ids in by_category.values() for o in ids])
+    n = pool.size
+    n_val = int(round(RATIO[1] * n))
+    n_test = int(round(RATIO[2] * n))
+    if n >= 3:
+        n_val, n_test = max(n_val, 1), max(n_test, 1)
+    shuffled = _rng("in_distribution", seed).permutation(pool)
+    test_e, val_e, train_e = shuffled[:n_test], shuffled[n_test : n_test + n_val], shuffled[n_test + n_val :]
+    extra_test = _episodes_of(episode_objects, ood_ids) if ood == "test" else np.zeros(0, np.int64)
+    test_e = np.concatenate([test_e, extra_test])
+
+    def objects_of(episodes):
+        return tuple(sorted({episode_objects[i] for i in episodes}))
+
+    return Split(
+        protocol="in_distribution",
+        seed=int(seed),
+        train=np.sort(train_e).astype(np.int64),
+        val=np.sort(val_e).astype(np.int64),
+        test=np.sort(test_e).astype(np.int64),
+        train_objects=objects_of(train_e),
+        val_objects=objects_of(val_e),
+        test_objects=objects_of(test_e),
+        ood_objects=tuple(ood_ids),
+    )
+
+
+def make_split(protocol: str, objects, episode_object_ids, seed: int, ood: str = "exclude") -> Split:
+    """Dispatch on `protocol` (one of SPLIT_PROTOCOLS).
+
+    Args:
+      objects: rows of objects.csv (`read_objects_table`); uses object_id, category, ood_pair.
+      episode_object_ids: `(N,)` object id of every episode, in the device dataset's order.
+      seed: split seed. ood: "exclude" or "test" for objects with an ood_pair tag.
+    """
+    functions = {
+        "in_distribution": in_distribution_split,
+        "held_out_object": held_out_object_split,
+        "one_shot": one_shot_split,
+    }
+    if protocol not in functions:
+        raise ValueError(f"protocol={protocol!r}, expected one of {SPLIT_PROTOCOLS}")
+    return functions[protocol](objects, episode_object_ids, seed, ood)
