@@ -86,8 +86,8 @@ def classify(values, boundaries):
 def quantile_edges(values, n_bins: int = N_STIFFNESS_BINS) -> np.ndarray:
     """`(n_bins-1,)` interior edges at the 1/n, ..., (n-1)/n quantiles (linear interpolation)."""
     v_N = np.asarray(values, dtype=np.float64).ravel()
-    if n_bins < 2 or v_N.size < n_bins:
-        raise ValueError(f"{n_bins} quantile bins need at least {n_bins} values, got {v_N.size}")
+    if n_bins < 2 or v_N.size < 2:
+        raise ValueError(f"{n_bins} quantile bins need n_bins >= 2 and at least 2 values, got {v_N.size}")
     if not np.all(np.isfinite(v_N)):
         raise ValueError("quantile values contain NaN or inf")
     return np.quantile(v_N, np.arange(1, n_bins) / n_bins)
