@@ -155,7 +155,7 @@ def _cached_source(path: Path, key: str) -> str | None:
 
 def _flow_task(task: tuple) -> tuple[str, int, float]:
     episode_file, out_file, config_dict, source_sha = task
-    start = time.perf_counter()
+    start = time.process_time()  # CPU time: unaffected by other jobs sharing the cores
     config = FlowConfig(
         rgb=FarnebackParams(**config_dict["rgb"]),
         tactile=FarnebackParams(**config_dict["tactile"]),
@@ -166,7 +166,7 @@ def _flow_task(task: tuple) -> tuple[str, int, float]:
     pairs, rgb_flow, tactile_flow = compute_episode_flow(episode["rgb"], episode["tactile"], contact, config)
     write_flow_file(Path(out_file), pairs, rgb_flow, tactile_flow, config.key(), source_sha,
                     length=episode["rgb"].shape[0], contact=contact)
-    return Path(episode_file).stem, len(pairs), time.perf_counter() - start
+    return Path(episode_file).stem, len(pairs), time.process_time() - start
 
 
 def write_flow_file(path: Path, pairs, rgb_flow, tactile_flow, key: str, source_sha: str, *, length: int, contact: int):
@@ -207,7 +207,8 @@ def build_flow_cache(
       processes: worker processes (default: all CPU cores); 0 computes in this process.
       episode_ids: restrict to these episodes (default: all in DIR/episodes).
     Returns:
-      summary dict: episodes, computed, skipped, pairs (computed), seconds, pairs_per_s, cache_dir.
+      summary dict: episodes, computed, skipped, pairs (computed), seconds (wall), pairs_per_s,
+      worker_cpu_s (CPU time spent in the episode tasks), cache_dir.
     """
     dataset_dir = Path(dataset_dir)
     out_dir = cache_dir(dataset_dir, config)
@@ -227,19 +228,20 @@ def build_flow_cache(
         if _cached_source(out, key) != sha:
             tasks.append((str(source), str(out), dataclasses.asdict(config), sha))
     start = time.perf_counter()
-    n_pairs = 0
+    n_pairs, cpu_seconds = 0, 0.0
     bar = tqdm(total=len(tasks), unit="episode", desc="flow", disable=not progress)
     n_workers = os.cpu_count() if processes is None else processes
     if n_workers == 0 or len(tasks) <= 1:
         _init_worker()
         for task in tasks:
-            n_pairs += _flow_task(task)[1]
+            _, pairs, cpu = _flow_task(task)
+            n_pairs, cpu_seconds = n_pairs + pairs, cpu_seconds + cpu
             bar.update()
     else:
         context = multiprocessing.get_context("spawn")  # the parent may hold JAX threads; fork is unsafe
         with concurrent.futures.ProcessPoolExecutor(n_workers, mp_context=context, initializer=_init_worker) as pool:
-            for _, pairs, _ in pool.map(_flow_task, tasks, chunksize=1):
-                n_pairs += pairs
+            for _, pairs, cpu in pool.map(_flow_task, tasks, chunksize=1):
+                n_pairs, cpu_seconds = n_pairs + pairs, cpu_seconds + cpu
                 bar.update()
     bar.close()
     seconds = time.perf_counter() - start
@@ -250,6 +252,7 @@ def build_flow_cache(
         "pairs": n_pairs,
         "seconds": seconds,
         "pairs_per_s": n_pairs / seconds if n_pairs and seconds > 0 else float("nan"),
+        "worker_cpu_s": cpu_seconds,
         "cache_dir": str(out_dir),
     }
 

@@ -14,6 +14,10 @@ Layout of `WindowDataset` (all episodes concatenated, pure indexing in the gathe
   (the order of `flow_pairs`).
 The host-side helpers at the bottom enumerate windows with NumPy (evaluation: every window,
 padded with weight 0; training: a seeded sample per episode).
+
+Pass the dataset to jitted functions as an argument (never close over it: a closed-over array is
+baked into the compiled program as a constant). With several devices, replicate it by passing a
+replicated sharding as `device` to `make_window_dataset`.
 """
 
 from __future__ import annotations
