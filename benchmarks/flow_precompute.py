@@ -8,7 +8,8 @@ temporary folder, builds its flow cache with `data_pipeline.flow_cache.build_flo
 three tactile-pad Farneback calls), the CPU time per pair spent in the workers, the per-call cost
 of each modality measured in this process on one core, and two projections for 1,800 episodes:
 from the measured wall-clock rate (which includes process start-up and any other jobs on the
-machine) and from the workers' CPU time spread over the worker processes (free cores). Farneback's cost does not depend on the
+machine) and from the workers' CPU time spread over the worker processes (free cores).
+Farneback's cost does not depend on the
 image content, so synthetic frames give representative timings.
 """
 
@@ -45,20 +46,36 @@ def single_core_costs(dataset_dir, repeats: int = 3) -> tuple[float, float]:
         best_rgb = min(best_rgb, (time.perf_counter() - start) / (gray.shape[0] - 2))
         start = time.perf_counter()
         for i in range(pads.shape[0] - 2):
-            farneback(np.ascontiguousarray(pads[i]), np.ascontiguousarray(pads[i + 2]), DEFAULT_FLOW.tactile)
+            farneback(
+                np.ascontiguousarray(pads[i]),
+                np.ascontiguousarray(pads[i + 2]),
+                DEFAULT_FLOW.tactile,
+            )
         best_pad = min(best_pad, (time.perf_counter() - start) / (pads.shape[0] - 2))
     return best_rgb, best_pad
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=int, default=24, help="episodes to time (rounded to whole objects)")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--episodes", type=int, default=24, help="episodes to time (rounded to whole objects)"
+    )
     parser.add_argument("--processes", type=int, default=os.cpu_count())
     args = parser.parse_args()
     objects = max(1, round(args.episodes / 2))  # one vertical and one shaking trial per object
-    config = dataclasses.replace(PRESETS["small"], n_categories=1, objects_per_category=objects, n_ood_pairs=0,
-                                 trials_per_protocol=1)
-    print(f"machine: {os.cpu_count()} CPU cores; OpenCV {cv2.__version__}; {args.processes} worker processes")
+    config = dataclasses.replace(
+        PRESETS["small"],
+        n_categories=1,
+        objects_per_category=objects,
+        n_ood_pairs=0,
+        trials_per_protocol=1,
+    )
+    print(
+        f"machine: {os.cpu_count()} CPU cores; OpenCV {cv2.__version__}; "
+        f"{args.processes} worker processes"
+    )
     with tempfile.TemporaryDirectory() as folder:
         write_synthetic_dataset(folder, config)
         ids = list_episode_ids(folder)
@@ -90,7 +107,10 @@ def main() -> None:
         ("single core: tactile, 3 pads per pair (ms)", f"{3 * pad_s * 1e3:.2f}"),
         ("single core: frame pairs/s", f"{1 / single_core_pair:,.0f}"),
         (f"projected {PAPER_EPISODES} episodes at measured rate (min)", f"{projected / 60:.2f}"),
-        (f"projected from CPU time, {args.processes} free cores (min)", f"{projected_idle / 60:.2f}"),
+        (
+            f"projected from CPU time, {args.processes} free cores (min)",
+            f"{projected_idle / 60:.2f}",
+        ),
         ("rerun with every episode cached (s)", f"{resume:.2f} ({again['skipped']} skipped)"),
     ]
     for name, value in rows:

@@ -4,7 +4,8 @@
     python benchmarks/gather.py --episodes 1800      # the paper's dataset size (GPU)
 
 Builds a device-resident WindowDataset of episodes with T frames and contact index c
-(frames, flows and text of the right shapes and dtypes, filled with a pattern), jits `vitacphys_jax.windows.gather`
+(frames, flows and text of the right shapes and dtypes, filled with a pattern), jits
+`vitacphys_jax.windows.gather`
 and times batches of random windows, single seed and vmapped over seeds. The paper-scale
 footprint is computed from shapes (1,800 episodes), whatever size was timed.
 """
@@ -41,7 +42,11 @@ def footprint(n_episodes: int, length: int, contact: int, text_dim: int) -> dict
 def _pattern(shape, dtype, salt: int):
     """Cheap non-constant content (gather speed does not depend on the values)."""
     n = int(np.prod(shape))
-    return ((jnp.arange(n, dtype=jnp.uint32) * jnp.uint32(2654435761) + jnp.uint32(salt)) % 251).astype(dtype).reshape(shape)
+    return (
+        ((jnp.arange(n, dtype=jnp.uint32) * jnp.uint32(2654435761) + jnp.uint32(salt)) % 251)
+        .astype(dtype)
+        .reshape(shape)
+    )
 
 
 def filled_dataset(n_episodes: int, length: int, contact: int, text_dim: int) -> W.WindowDataset:
@@ -54,11 +59,16 @@ def filled_dataset(n_episodes: int, length: int, contact: int, text_dim: int) ->
         tactile=fill((lay.n_frames, *W.TACTILE_HW), jnp.uint8, 2),
         rgb_flow=fill((lay.n_flow_rows, *W.RGB_HW3[:2], 2), jnp.float16, 3).at[0].set(0),
         tactile_flow=fill((lay.n_flow_rows, *W.TACTILE_HW, 2), jnp.float16, 4).at[0].set(0),
-        frame_offset=jnp.asarray(lay.frame_offset, jnp.int32), length=jnp.full(n, length, jnp.int32),
-        contact=jnp.full(n, contact, jnp.int32), flow_offset=jnp.asarray(lay.flow_offset, jnp.int32),
-        n_stride_pairs=jnp.asarray(lay.n_stride_pairs, jnp.int32), mass_class=jnp.zeros(n, jnp.int32),
-        friction_class=jnp.zeros(n, jnp.int32), stiffness=jnp.ones(n, jnp.float32),
-        text=fill((n, W.TEXT_LEN, text_dim), jnp.float16, 5), text_mask=jnp.ones((n, W.TEXT_LEN), bool),
+        frame_offset=jnp.asarray(lay.frame_offset, jnp.int32),
+        length=jnp.full(n, length, jnp.int32),
+        contact=jnp.full(n, contact, jnp.int32),
+        flow_offset=jnp.asarray(lay.flow_offset, jnp.int32),
+        n_stride_pairs=jnp.asarray(lay.n_stride_pairs, jnp.int32),
+        mass_class=jnp.zeros(n, jnp.int32),
+        friction_class=jnp.zeros(n, jnp.int32),
+        stiffness=jnp.ones(n, jnp.float32),
+        text=fill((n, W.TEXT_LEN, text_dim), jnp.float16, 5),
+        text_mask=jnp.ones((n, W.TEXT_LEN), bool),
     )
 
 
@@ -76,7 +86,9 @@ def time_gather(fn, dataset, episode_IxB, t_IxB, repeats: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--length", type=int, default=35, help="frames per episode (T)")
     parser.add_argument("--contact", type=int, default=5, help="contact index (c)")
@@ -91,8 +103,10 @@ def main() -> None:
     print(f"device: {device.platform} ({device.device_kind}), jax {jax.__version__}")
     dataset = filled_dataset(args.episodes, args.length, args.contact, args.text_dim)
     jax.block_until_ready(dataset)
-    print(f"timed dataset: {args.episodes} episodes x T={args.length}, c={args.contact}: "
-          f"{W.nbytes(dataset) / 2**30:.2f} GiB on the device")
+    print(
+        f"timed dataset: {args.episodes} episodes x T={args.length}, c={args.contact}: "
+        f"{W.nbytes(dataset) / 2**30:.2f} GiB on the device"
+    )
 
     rng = np.random.default_rng(0)
     gather = jax.jit(W.gather)
@@ -101,20 +115,40 @@ def main() -> None:
     for batch in args.batches:
         episode = rng.integers(0, args.episodes, (args.iters, batch))
         t = rng.integers(args.contact, args.length, (args.iters, batch))
-        seconds = time_gather(gather, dataset, jnp.asarray(episode, jnp.int32), jnp.asarray(t, jnp.int32), args.repeats)
+        seconds = time_gather(
+            gather,
+            dataset,
+            jnp.asarray(episode, jnp.int32),
+            jnp.asarray(t, jnp.int32),
+            args.repeats,
+        )
         rows.append((f"B={batch}", batch / seconds, seconds * 1e3))
         episode_s = rng.integers(0, args.episodes, (args.iters, args.seeds, batch))
         t_s = rng.integers(args.contact, args.length, (args.iters, args.seeds, batch))
-        seconds = time_gather(seeded, dataset, jnp.asarray(episode_s, jnp.int32), jnp.asarray(t_s, jnp.int32), args.repeats)
-        rows.append((f"S={args.seeds} x B={batch} (vmap)", args.seeds * batch / seconds, seconds * 1e3))
-    window_mb = (15 * (np.prod(W.RGB_HW3) + np.prod(W.TACTILE_HW)) + 14 * (90 * 160 + 180 * 40) * 4
-                 + W.TEXT_LEN * args.text_dim * 2) / 1e6
+        seconds = time_gather(
+            seeded,
+            dataset,
+            jnp.asarray(episode_s, jnp.int32),
+            jnp.asarray(t_s, jnp.int32),
+            args.repeats,
+        )
+        rows.append(
+            (f"S={args.seeds} x B={batch} (vmap)", args.seeds * batch / seconds, seconds * 1e3)
+        )
+    window_mb = (
+        15 * (np.prod(W.RGB_HW3) + np.prod(W.TACTILE_HW))
+        + 14 * (90 * 160 + 180 * 40) * 4
+        + W.TEXT_LEN * args.text_dim * 2
+    ) / 1e6
     print(f"\n{'gather':<28}{'windows/s':>12}{'ms/call':>10}   ({window_mb:.2f} MB per window)")
     for name, rate, ms in rows:
         print(f"{name:<28}{rate:>12,.0f}{ms:>10.2f}")
 
     sizes = footprint(PAPER_EPISODES, args.length, args.contact, args.text_dim)
-    print(f"\npaper-scale footprint ({PAPER_EPISODES} episodes x T={args.length}, c={args.contact}, D={args.text_dim}):")
+    print(
+        f"\npaper-scale footprint ({PAPER_EPISODES} episodes x T={args.length}, "
+        f"c={args.contact}, D={args.text_dim}):"
+    )
     for name, size in sizes.items():
         print(f"  {name:<24}{size / 2**30:>8.2f} GiB")
 

@@ -45,7 +45,9 @@ from vitacphys_jax.annotation import (
 )
 
 
-def _read_csv(path: Path, required: tuple[str, ...], problems: list[Problem], name: str) -> list[dict]:
+def _read_csv(
+    path: Path, required: tuple[str, ...], problems: list[Problem], name: str
+) -> list[dict]:
     if not path.is_file():
         problems.append(Problem(name, "file", "missing"))
         return []
@@ -90,13 +92,21 @@ def _per_object_trials(rows, value_column: str, name: str, problems) -> dict[str
 
 
 def _calibrations(raw_dir: Path, problems) -> dict[str, tuple[float, float]]:
-    rows = _read_csv(raw_dir / "calibration.csv", ("finger", "load_n", "reading"), problems, "calibration.csv")
+    rows = _read_csv(
+        raw_dir / "calibration.csv", ("finger", "load_n", "reading"), problems, "calibration.csv"
+    )
     samples = defaultdict(list)
     for i, row in enumerate(rows):
         load = _float(row["load_n"], "calibration.csv", f"row {i + 1}.load_n", problems)
         reading = _float(row["reading"], "calibration.csv", f"row {i + 1}.reading", problems)
         if row["finger"] not in FINGERS:
-            problems.append(Problem("calibration.csv", f"row {i + 1}.finger", f"{row['finger']!r}, expected {FINGERS}"))
+            problems.append(
+                Problem(
+                    "calibration.csv",
+                    f"row {i + 1}.finger",
+                    f"{row['finger']!r}, expected {FINGERS}",
+                )
+            )
         elif load is not None and reading is not None:
             samples[row["finger"]].append((reading, load))
     fits = {}
@@ -125,11 +135,17 @@ def _pinch_stiffness(path: Path, name: str, calibration, problems, **fit) -> flo
         force = table["force_n"]
     elif "thumb_reading" in table and "index_reading" in table:
         if not {"thumb", "index"} <= set(calibration):
-            problems.append(Problem(name, "thumb_reading,index_reading", "no thumb and index calibration"))
+            problems.append(
+                Problem(name, "thumb_reading,index_reading", "no thumb and index calibration")
+            )
             return None
-        force = sum(apply_calibration(table[f"{f}_reading"], *calibration[f]) for f in ("thumb", "index"))
+        force = sum(
+            apply_calibration(table[f"{f}_reading"], *calibration[f]) for f in ("thumb", "index")
+        )
     else:
-        problems.append(Problem(name, "force_n", "missing column (or thumb_reading and index_reading)"))
+        problems.append(
+            Problem(name, "force_n", "missing column (or thumb_reading and index_reading)")
+        )
         return None
     if "displacement_mm" in table:
         displacement = table["displacement_mm"]
@@ -149,19 +165,38 @@ def _pinch_stiffness(path: Path, name: str, calibration, problems, **fit) -> flo
         return None
 
 
-def annotate(raw_dir, *, trials: int = 5, cutoff_hz: float = 10.0, order: int = 4,
-             lo: float = 0.2, hi: float = 0.8) -> list[dict]:
+def annotate(
+    raw_dir,
+    *,
+    trials: int = 5,
+    cutoff_hz: float = 10.0,
+    order: int = 4,
+    lo: float = 0.2,
+    hi: float = 0.8,
+) -> list[dict]:
     """objects.csv rows from the raw measurements in `raw_dir` (layout in the module docstring).
 
     Raises DatasetError listing every problem (file and field), e.g. a wrong trial count.
     """
     raw_dir = Path(raw_dir)
     problems: list[Problem] = []
-    identity = _read_csv(raw_dir / "objects.csv", ("object_id", "name", "category"), problems, "objects.csv")
-    mass = _per_object_trials(_read_csv(raw_dir / "mass.csv", ("object_id", "trial", "mass_g"), problems,
-                                        "mass.csv"), "mass_g", "mass.csv", problems)
-    angles = _per_object_trials(_read_csv(raw_dir / "friction.csv", ("object_id", "trial", "angle_deg"),
-                                          problems, "friction.csv"), "angle_deg", "friction.csv", problems)
+    identity = _read_csv(
+        raw_dir / "objects.csv", ("object_id", "name", "category"), problems, "objects.csv"
+    )
+    mass = _per_object_trials(
+        _read_csv(raw_dir / "mass.csv", ("object_id", "trial", "mass_g"), problems, "mass.csv"),
+        "mass_g",
+        "mass.csv",
+        problems,
+    )
+    angles = _per_object_trials(
+        _read_csv(
+            raw_dir / "friction.csv", ("object_id", "trial", "angle_deg"), problems, "friction.csv"
+        ),
+        "angle_deg",
+        "friction.csv",
+        problems,
+    )
     calibration = _calibrations(raw_dir, problems) if (raw_dir / "calibration.csv").exists() else {}
     known = {row["object_id"] for row in identity}
     for name, table in (("mass.csv", mass), ("friction.csv", angles)):
@@ -172,10 +207,17 @@ def annotate(raw_dir, *, trials: int = 5, cutoff_hz: float = 10.0, order: int = 
         object_id = row["object_id"]
         out = {k: (v if v != "" else None) for k, v in row.items()}
         measured = {}
-        for label, name, table in (("mass_g", "mass.csv", mass), ("friction", "friction.csv", angles)):
+        for label, name, table in (
+            ("mass_g", "mass.csv", mass),
+            ("friction", "friction.csv", angles),
+        ):
             values = [table.get(object_id, {})[t] for t in sorted(table.get(object_id, {}))]
             if len(values) != trials:
-                problems.append(Problem(name, f"object {object_id}", f"{len(values)} trial(s), expected {trials}"))
+                problems.append(
+                    Problem(
+                        name, f"object {object_id}", f"{len(values)} trial(s), expected {trials}"
+                    )
+                )
                 continue
             if label == "friction":
                 try:
@@ -185,12 +227,29 @@ def annotate(raw_dir, *, trials: int = 5, cutoff_hz: float = 10.0, order: int = 
                     continue
             measured[label] = values
         pinch_files = sorted((raw_dir / "pinch").glob(f"{object_id}_*.csv"))
-        pinch_files = [p for p in pinch_files if p.stem[len(object_id) + 1:].isdigit()]
+        pinch_files = [p for p in pinch_files if p.stem[len(object_id) + 1 :].isdigit()]
         if len(pinch_files) != trials:
-            problems.append(Problem("pinch", f"object {object_id}", f"{len(pinch_files)} trial file(s), expected {trials}"))
+            problems.append(
+                Problem(
+                    "pinch",
+                    f"object {object_id}",
+                    f"{len(pinch_files)} trial file(s), expected {trials}",
+                )
+            )
         else:
-            k_values = [_pinch_stiffness(p, f"pinch/{p.name}", calibration, problems,
-                                         cutoff_hz=cutoff_hz, order=order, lo=lo, hi=hi) for p in pinch_files]
+            k_values = [
+                _pinch_stiffness(
+                    p,
+                    f"pinch/{p.name}",
+                    calibration,
+                    problems,
+                    cutoff_hz=cutoff_hz,
+                    order=order,
+                    lo=lo,
+                    hi=hi,
+                )
+                for p in pinch_files
+            ]
             if all(k is not None for k in k_values):
                 measured["stiffness_n_per_mm"] = k_values
         for label, values in measured.items():
@@ -203,25 +262,35 @@ def annotate(raw_dir, *, trials: int = 5, cutoff_hz: float = 10.0, order: int = 
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("raw_dir", type=Path)
     parser.add_argument("dataset_dir", type=Path)
     parser.add_argument("--trials", type=int, default=5, help="trials per object and property")
-    parser.add_argument("--cutoff-hz", type=float, default=10.0, help="Butterworth cutoff for the pinch signals")
+    parser.add_argument(
+        "--cutoff-hz", type=float, default=10.0, help="Butterworth cutoff for the pinch signals"
+    )
     parser.add_argument("--order", type=int, default=4)
-    parser.add_argument("--update-manifest", action="store_true", help="rewrite manifest.json afterwards")
+    parser.add_argument(
+        "--update-manifest", action="store_true", help="rewrite manifest.json afterwards"
+    )
     args = parser.parse_args(argv)
     try:
-        rows = annotate(args.raw_dir, trials=args.trials, cutoff_hz=args.cutoff_hz, order=args.order)
+        rows = annotate(
+            args.raw_dir, trials=args.trials, cutoff_hz=args.cutoff_hz, order=args.order
+        )
     except DatasetError as error:
         print(error, file=sys.stderr)
         return 1
     write_objects_table(args.dataset_dir, rows)
     print(f"{'object':<16}{'mass g':>18}{'stiffness N/mm':>20}{'friction':>16}")
     for r in rows:
-        print(f"{r['object_id']:<16}{r['mass_g_mean']:>11.1f} ±{r['mass_g_std']:<6.2f}"
-              f"{r['stiffness_n_per_mm_mean']:>12.3f} ±{r['stiffness_n_per_mm_std']:<7.3f}"
-              f"{r['friction_mean']:>9.3f} ±{r['friction_std']:<6.3f}")
+        print(
+            f"{r['object_id']:<16}{r['mass_g_mean']:>11.1f} ±{r['mass_g_std']:<6.2f}"
+            f"{r['stiffness_n_per_mm_mean']:>12.3f} ±{r['stiffness_n_per_mm_std']:<7.3f}"
+            f"{r['friction_mean']:>9.3f} ±{r['friction_std']:<6.3f}"
+        )
     print(f"wrote {args.dataset_dir / 'objects.csv'} ({len(rows)} objects)")
     if args.update_manifest:
         write_manifest(args.dataset_dir)

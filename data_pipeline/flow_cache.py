@@ -101,8 +101,16 @@ DEFAULT_FLOW = FlowConfig()
 def farneback(prev_HW: np.ndarray, next_HW: np.ndarray, params: FarnebackParams) -> np.ndarray:
     """`(H, W, 2)` float32 flow from one uint8 gray image to the next."""
     return cv2.calcOpticalFlowFarneback(
-        prev_HW, next_HW, None, params.pyr_scale, params.levels, params.winsize, params.iterations,
-        params.poly_n, params.poly_sigma, params.flags,
+        prev_HW,
+        next_HW,
+        None,
+        params.pyr_scale,
+        params.levels,
+        params.winsize,
+        params.iterations,
+        params.poly_n,
+        params.poly_sigma,
+        params.flags,
     )
 
 
@@ -114,7 +122,8 @@ def compute_episode_flow(
     Args:
       rgb: `(T, 90, 160, 3)` uint8. tactile: `(T, 180, 40)` uint8. contact: contact index c.
     Returns:
-      pairs `(P, 2)` int64, rgb_flow `(P, 90, 160, 2)` float16, tactile_flow `(P, 180, 40, 2)` float16.
+      pairs `(P, 2)` int64, rgb_flow `(P, 90, 160, 2)` float16,
+      tactile_flow `(P, 180, 40, 2)` float16.
     """
     pairs_P2 = flow_pairs(rgb.shape[0], contact)
     gray_THW = np.stack([cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY) for frame in rgb])
@@ -126,7 +135,9 @@ def compute_episode_flow(
         if config.tactile_per_pad:
             for k in range(tactile.shape[1] // pad_h):
                 rows = slice(k * pad_h, (k + 1) * pad_h)
-                tactile_flow[p, rows] = farneback(tactile[i, rows], tactile[j, rows], config.tactile)
+                tactile_flow[p, rows] = farneback(
+                    tactile[i, rows], tactile[j, rows], config.tactile
+                )
         else:
             tactile_flow[p] = farneback(tactile[i], tactile[j], config.tactile)
     return pairs_P2, rgb_flow, tactile_flow
@@ -136,7 +147,9 @@ def cache_dir(dataset_dir: str | os.PathLike, config: FlowConfig = DEFAULT_FLOW)
     return Path(dataset_dir) / "cache" / f"flow-{config.key()}"
 
 
-def cache_file(dataset_dir: str | os.PathLike, episode_id: str, config: FlowConfig = DEFAULT_FLOW) -> Path:
+def cache_file(
+    dataset_dir: str | os.PathLike, episode_id: str, config: FlowConfig = DEFAULT_FLOW
+) -> Path:
     return cache_dir(dataset_dir, config) / f"{episode_id}{EPISODE_SUFFIX}"
 
 
@@ -163,13 +176,33 @@ def _flow_task(task: tuple) -> tuple[str, int, float]:
     )
     episode = read_episode(episode_file, fields=("rgb", "tactile"))
     contact = int(episode["attrs"]["contact_index"])
-    pairs, rgb_flow, tactile_flow = compute_episode_flow(episode["rgb"], episode["tactile"], contact, config)
-    write_flow_file(Path(out_file), pairs, rgb_flow, tactile_flow, config.key(), source_sha,
-                    length=episode["rgb"].shape[0], contact=contact)
+    pairs, rgb_flow, tactile_flow = compute_episode_flow(
+        episode["rgb"], episode["tactile"], contact, config
+    )
+    write_flow_file(
+        Path(out_file),
+        pairs,
+        rgb_flow,
+        tactile_flow,
+        config.key(),
+        source_sha,
+        length=episode["rgb"].shape[0],
+        contact=contact,
+    )
     return Path(episode_file).stem, len(pairs), time.process_time() - start
 
 
-def write_flow_file(path: Path, pairs, rgb_flow, tactile_flow, key: str, source_sha: str, *, length: int, contact: int):
+def write_flow_file(
+    path: Path,
+    pairs,
+    rgb_flow,
+    tactile_flow,
+    key: str,
+    source_sha: str,
+    *,
+    length: int,
+    contact: int,
+):
     """Atomically write one cache file (temporary name in the same folder, then os.replace)."""
     tmp = temporary_path(path)
     try:
@@ -190,7 +223,9 @@ def write_flow_file(path: Path, pairs, rgb_flow, tactile_flow, key: str, source_
 
 
 def _init_worker():
-    cv2.setNumThreads(1)  # one episode per process; OpenCV's own threads would oversubscribe the cores
+    cv2.setNumThreads(
+        1
+    )  # one episode per process; OpenCV's own threads would oversubscribe the cores
 
 
 def build_flow_cache(
@@ -213,7 +248,9 @@ def build_flow_cache(
     dataset_dir = Path(dataset_dir)
     out_dir = cache_dir(dataset_dir, config)
     out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out_dir / "params.json", (json.dumps(config.to_dict(), indent=1) + "\n").encode())
+    atomic_write_bytes(
+        out_dir / "params.json", (json.dumps(config.to_dict(), indent=1) + "\n").encode()
+    )
     try:
         checksums = read_manifest(dataset_dir)["files"]
     except (DatasetError, KeyError):
@@ -238,8 +275,12 @@ def build_flow_cache(
             n_pairs, cpu_seconds = n_pairs + pairs, cpu_seconds + cpu
             bar.update()
     else:
-        context = multiprocessing.get_context("spawn")  # the parent may hold JAX threads; fork is unsafe
-        with concurrent.futures.ProcessPoolExecutor(n_workers, mp_context=context, initializer=_init_worker) as pool:
+        context = multiprocessing.get_context(
+            "spawn"
+        )  # the parent may hold JAX threads; fork is unsafe
+        with concurrent.futures.ProcessPoolExecutor(
+            n_workers, mp_context=context, initializer=_init_worker
+        ) as pool:
             for _, pairs, cpu in pool.map(_flow_task, tasks, chunksize=1):
                 n_pairs, cpu_seconds = n_pairs + pairs, cpu_seconds + cpu
                 bar.update()
@@ -258,7 +299,12 @@ def build_flow_cache(
 
 
 def read_episode_flow(
-    dataset_dir: str | os.PathLike, episode_id: str, config: FlowConfig = DEFAULT_FLOW, *, length: int, contact: int
+    dataset_dir: str | os.PathLike,
+    episode_id: str,
+    config: FlowConfig = DEFAULT_FLOW,
+    *,
+    length: int,
+    contact: int,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(rgb_flow `(P, 90, 160, 2)`, tactile_flow `(P, 180, 40, 2)`) float16 of a cached episode.
 
@@ -268,25 +314,37 @@ def read_episode_flow(
     path = cache_file(dataset_dir, episode_id, config)
     name = str(path.relative_to(Path(dataset_dir)))
     if not path.is_file():
-        raise DatasetError([Problem(name, "file", "missing flow cache file (run data_pipeline.flow_cache)")])
+        raise DatasetError(
+            [Problem(name, "file", "missing flow cache file (run data_pipeline.flow_cache)")]
+        )
     try:
         with h5py.File(path, "r") as f:
             if f.attrs.get("cache_key") != config.key():
-                raise DatasetError([Problem(name, "@cache_key", "written with other flow parameters")])
+                raise DatasetError(
+                    [Problem(name, "@cache_key", "written with other flow parameters")]
+                )
             pairs = f["pairs"][()]
             rgb_flow = f["rgb_flow"][()]
             tactile_flow = f["tactile_flow"][()]
     except (OSError, KeyError, ValueError) as error:
-        raise DatasetError([Problem(name, "file", f"unreadable flow cache file ({error})")]) from error
+        raise DatasetError(
+            [Problem(name, "file", f"unreadable flow cache file ({error})")]
+        ) from error
     if not np.array_equal(pairs, flow_pairs(length, contact)):
-        raise DatasetError([Problem(name, "/pairs", "do not match the episode's frame pairs (stale cache)")])
+        raise DatasetError(
+            [Problem(name, "/pairs", "do not match the episode's frame pairs (stale cache)")]
+        )
     return rgb_flow, tactile_flow
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("dataset_dir", type=Path)
-    parser.add_argument("--processes", type=int, default=None, help="worker processes (default: all cores)")
+    parser.add_argument(
+        "--processes", type=int, default=None, help="worker processes (default: all cores)"
+    )
     args = parser.parse_args(argv)
     summary = build_flow_cache(args.dataset_dir, processes=args.processes)
     width = max(len(k) for k in summary)

@@ -24,7 +24,14 @@ from data_pipeline.ontology import read_ontology
 from data_pipeline.splits import Split, make_split
 from data_pipeline.validate import validate_dataset
 from vitacphys_jax.ontology import Ontology
-from vitacphys_jax.windows import RGB_HW3, TACTILE_HW, TEXT_LEN, WindowDataset, layout, make_window_dataset
+from vitacphys_jax.windows import (
+    RGB_HW3,
+    TACTILE_HW,
+    TEXT_LEN,
+    WindowDataset,
+    layout,
+    make_window_dataset,
+)
 
 DEFAULT_TEXT_DIM = 384  # MiniLM-L6 sentence width; the text engineer's features set their own D
 
@@ -93,11 +100,16 @@ def load_dataset(
 
     def keep(index: int, episode: dict) -> None:
         c = int(episode["attrs"]["contact_index"])
-        kept[index] = {"rgb": episode["rgb"][c:], "tactile": episode["tactile"][c:],
-                       "T": int(episode["rgb"].shape[0]), "attrs": episode["attrs"]}
+        kept[index] = {
+            "rgb": episode["rgb"][c:],
+            "tactile": episode["tactile"][c:],
+            "T": int(episode["rgb"].shape[0]),
+            "attrs": episode["attrs"],
+        }
 
-    problems = validate_dataset(dataset_dir, checksums=checksums, held_out=held_out, progress=progress,
-                                on_episode=keep)
+    problems = validate_dataset(
+        dataset_dir, checksums=checksums, held_out=held_out, progress=progress, on_episode=keep
+    )
     if problems:
         raise DatasetError(problems)
     ontology = read_ontology(dataset_dir)
@@ -112,13 +124,25 @@ def load_dataset(
     if build_flow:
         build_flow_cache(dataset_dir, flow_config, processes=processes, progress=progress)
     lay = layout(length_N, contact_N)
-    rgb = np.concatenate([kept[i]["rgb"] for i in range(n)]) if n else np.zeros((0, *RGB_HW3), np.uint8)
-    tactile = np.concatenate([kept[i]["tactile"] for i in range(n)]) if n else np.zeros((0, *TACTILE_HW), np.uint8)
+    rgb = (
+        np.concatenate([kept[i]["rgb"] for i in range(n)])
+        if n
+        else np.zeros((0, *RGB_HW3), np.uint8)
+    )
+    tactile = (
+        np.concatenate([kept[i]["tactile"] for i in range(n)])
+        if n
+        else np.zeros((0, *TACTILE_HW), np.uint8)
+    )
     kept.clear()
     rgb_flow = np.zeros((lay.n_flow_rows, *RGB_HW3[:2], 2), np.float16)
     tactile_flow = np.zeros((lay.n_flow_rows, *TACTILE_HW, 2), np.float16)
-    for i, episode_id in enumerate(tqdm(episode_ids, desc="flow", unit="episode", disable=not progress)):
-        rf, tf = read_episode_flow(dataset_dir, episode_id, flow_config, length=length_N[i], contact=contact_N[i])
+    for i, episode_id in enumerate(
+        tqdm(episode_ids, desc="flow", unit="episode", disable=not progress)
+    ):
+        rf, tf = read_episode_flow(
+            dataset_dir, episode_id, flow_config, length=length_N[i], contact=contact_N[i]
+        )
         rows = slice(lay.flow_offset[i], lay.flow_offset[i] + rf.shape[0])
         rgb_flow[rows], tactile_flow[rows] = rf, tf
 
@@ -164,8 +188,16 @@ def _text_arrays(text, text_mask, n: int, text_dim: int) -> tuple[np.ndarray, np
         return np.zeros((n, TEXT_LEN, text_dim), np.float16), np.zeros((n, TEXT_LEN), bool)
     text = np.asarray(text)
     if text.ndim != 3 or text.shape[:2] != (n, TEXT_LEN):
-        raise DatasetError([Problem("text features", "shape", f"{text.shape}, expected ({n}, {TEXT_LEN}, D)")])
+        raise DatasetError(
+            [Problem("text features", "shape", f"{text.shape}, expected ({n}, {TEXT_LEN}, D)")]
+        )
     text_mask = np.ones((n, TEXT_LEN), bool) if text_mask is None else np.asarray(text_mask, bool)
     if text_mask.shape != (n, TEXT_LEN):
-        raise DatasetError([Problem("text features", "mask shape", f"{text_mask.shape}, expected ({n}, {TEXT_LEN})")])
+        raise DatasetError(
+            [
+                Problem(
+                    "text features", "mask shape", f"{text_mask.shape}, expected ({n}, {TEXT_LEN})"
+                )
+            ]
+        )
     return text.astype(np.float16), text_mask

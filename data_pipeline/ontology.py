@@ -59,7 +59,8 @@ def write_ontology(dataset_dir: str | os.PathLike, *, refit: bool = False) -> On
         "format_version": ONTOLOGY_VERSION,
         "objects_sha256": sha256_file(dataset_dir / OBJECTS_FILE),
         "classes": list(CLASS_NAMES),
-        "method": "mass, friction: exact 1-D k-means (k=3) on all objects' means, boundaries at centroid "
+        "method": "mass, friction: exact 1-D k-means (k=3) on all objects' means, "
+        "boundaries at centroid "
         "midpoints; stiffness: edges at the 10%..90% quantiles of all objects' mean stiffness",
         **ontology.to_dict(),
     }
@@ -82,7 +83,13 @@ def read_ontology(dataset_dir: str | os.PathLike, *, check_objects: bool = True)
         raise DatasetError([Problem(ONTOLOGY_FILE, "file", f"malformed ({error})")]) from error
     if record.get("format") != ONTOLOGY_FORMAT or record.get("format_version") != ONTOLOGY_VERSION:
         raise DatasetError(
-            [Problem(ONTOLOGY_FILE, "format_version", f"expected {ONTOLOGY_FORMAT} v{ONTOLOGY_VERSION}")]
+            [
+                Problem(
+                    ONTOLOGY_FILE,
+                    "format_version",
+                    f"expected {ONTOLOGY_FORMAT} v{ONTOLOGY_VERSION}",
+                )
+            ]
         )
     if check_objects and (dataset_dir / OBJECTS_FILE).is_file():
         if record.get("objects_sha256") != sha256_file(dataset_dir / OBJECTS_FILE):
@@ -99,9 +106,13 @@ def read_ontology(dataset_dir: str | os.PathLike, *, check_objects: bool = True)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("dataset_dir", type=Path)
-    parser.add_argument("--refit", action="store_true", help="fit again although ontology.json exists")
+    parser.add_argument(
+        "--refit", action="store_true", help="fit again although ontology.json exists"
+    )
     args = parser.parse_args(argv)
     existed = (args.dataset_dir / ONTOLOGY_FILE).exists()
     try:
@@ -116,7 +127,10 @@ def main(argv: list[str] | None = None) -> int:
         counts = np.bincount(getattr(ontology, f"{name}_class")(values), minlength=3)
         centroids = ", ".join(f"{c:.4g}" for c in getattr(ontology, f"{name}_centroids"))
         bounds = ", ".join(f"{b:.4g}" for b in getattr(ontology, f"{name}_boundaries"))
-        print(f"{name:9s} centroids [{centroids}] {unit}  boundaries [{bounds}]  objects per class {counts.tolist()}")
+        print(
+            f"{name:9s} centroids [{centroids}] {unit}  boundaries [{bounds}]  "
+            f"objects per class {counts.tolist()}"
+        )
     edges = ", ".join(f"{e:.3g}" for e in ontology.stiffness_edges)
     print(f"stiffness bin edges (N/mm): [{edges}]")
     return 0

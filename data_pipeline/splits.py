@@ -44,17 +44,21 @@ class Split:
 
     def summary(self) -> dict:
         return {
-            name: {"episodes": int(getattr(self, name).size), "objects": len(getattr(self, f"{name}_objects"))}
+            name: {
+                "episodes": int(getattr(self, name).size),
+                "objects": len(getattr(self, f"{name}_objects")),
+            }
             for name in ("train", "val", "test")
         }
 
 
 def held_out_allocation(n_objects: int, category: str = "?") -> tuple[int, int, int]:
-    """(train, val, test) object counts closest to 8:1:1 with each >= 1 (squared error; ties: more test,
+    """(train, val, test) object counts closest to 8:1:1, each >= 1 (squared error; ties: more test,
     then more train). Raises ValueError naming the category when it has fewer than three objects."""
     if n_objects < 3:
         raise ValueError(
-            f"category {category!r} has {n_objects} object(s); the held-out-object split needs at least 3 "
+            f"category {category!r} has {n_objects} object(s); "
+            "the held-out-object split needs at least 3 "
             "(one each for train, validation and test)"
         )
     target = np.asarray(RATIO) * n_objects
@@ -96,7 +100,9 @@ def _episodes_of(episode_object_ids: np.ndarray, object_ids) -> np.ndarray:
     return np.array([i for i, o in enumerate(episode_object_ids) if o in wanted], dtype=np.int64)
 
 
-def _finish(protocol, seed, train_ids, val_ids, test_ids, ood_ids, episode_object_ids, ood) -> Split:
+def _finish(
+    protocol, seed, train_ids, val_ids, test_ids, ood_ids, episode_object_ids, ood
+) -> Split:
     if ood == "test":
         test_ids = list(test_ids) + list(ood_ids)
     return Split(
@@ -136,7 +142,9 @@ def one_shot_split(objects, episode_object_ids, seed: int, ood: str = "exclude")
     for category in sorted(by_category):
         ids = by_category[category]
         if len(ids) < 2:
-            raise ValueError(f"category {category!r} has {len(ids)} object(s); one-shot needs at least 2")
+            raise ValueError(
+                f"category {category!r} has {len(ids)} object(s); one-shot needs at least 2"
+            )
         pick = int(rng.integers(len(ids)))
         train.append(ids[pick])
         test += [o for i, o in enumerate(ids) if i != pick]
@@ -144,7 +152,7 @@ def one_shot_split(objects, episode_object_ids, seed: int, ood: str = "exclude")
 
 
 def in_distribution_split(objects, episode_object_ids, seed: int, ood: str = "exclude") -> Split:
-    """Episode-level split of all non-OOD episodes: round(N/10) val, round(N/10) test (>= 1 each when
+    """Episode-level split of the non-OOD episodes: round(N/10) val, round(N/10) test (>= 1 each if
     N >= 3), the rest train."""
     by_category, ood_ids, episode_objects = _prepare(objects, episode_object_ids, ood)
     pool = _episodes_of(episode_objects, [o for ids in by_category.values() for o in ids])
@@ -154,7 +162,11 @@ def in_distribution_split(objects, episode_object_ids, seed: int, ood: str = "ex
     if n >= 3:
         n_val, n_test = max(n_val, 1), max(n_test, 1)
     shuffled = _rng("in_distribution", seed).permutation(pool)
-    test_e, val_e, train_e = shuffled[:n_test], shuffled[n_test : n_test + n_val], shuffled[n_test + n_val :]
+    test_e, val_e, train_e = (
+        shuffled[:n_test],
+        shuffled[n_test : n_test + n_val],
+        shuffled[n_test + n_val :],
+    )
     extra_test = _episodes_of(episode_objects, ood_ids) if ood == "test" else np.zeros(0, np.int64)
     test_e = np.concatenate([test_e, extra_test])
 
@@ -174,7 +186,9 @@ def in_distribution_split(objects, episode_object_ids, seed: int, ood: str = "ex
     )
 
 
-def make_split(protocol: str, objects, episode_object_ids, seed: int, ood: str = "exclude") -> Split:
+def make_split(
+    protocol: str, objects, episode_object_ids, seed: int, ood: str = "exclude"
+) -> Split:
     """Dispatch on `protocol` (one of SPLIT_PROTOCOLS).
 
     Args:

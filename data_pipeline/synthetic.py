@@ -61,7 +61,8 @@ class SyntheticConfig:
             raise ValueError(f"trials_per_protocol={self.trials_per_protocol} must be >= 1")
         if not 0 <= self.contact_min <= self.contact_max < self.n_frames:
             raise ValueError(
-                f"need 0 <= contact_min={self.contact_min} <= contact_max={self.contact_max} < n_frames={self.n_frames}"
+                f"need 0 <= contact_min={self.contact_min} <= contact_max={self.contact_max} "
+                f"< n_frames={self.n_frames}"
             )
 
     @property
@@ -71,10 +72,23 @@ class SyntheticConfig:
 
 PRESETS = {
     "tiny": SyntheticConfig(),
-    "small": SyntheticConfig(n_categories=7, objects_per_category=5, trials_per_protocol=3, n_frames=35,
-                             contact_min=3, contact_max=6),
-    "paper": SyntheticConfig(n_categories=7, objects_per_category=8, n_ood_pairs=2, trials_per_protocol=15,
-                             n_frames=35, contact_min=3, contact_max=6),
+    "small": SyntheticConfig(
+        n_categories=7,
+        objects_per_category=5,
+        trials_per_protocol=3,
+        n_frames=35,
+        contact_min=3,
+        contact_max=6,
+    ),
+    "paper": SyntheticConfig(
+        n_categories=7,
+        objects_per_category=8,
+        n_ood_pairs=2,
+        trials_per_protocol=15,
+        n_frames=35,
+        contact_min=3,
+        contact_max=6,
+    ),
 }
 
 
@@ -82,17 +96,21 @@ def _sample_objects(config: SyntheticConfig, rng: np.random.Generator) -> list[d
     """True properties and appearance of every object (OOD pairs appended at the end)."""
     objects = []
     for c in range(config.n_categories):
-        log_mass_centre = math.log(30.0) + c * math.log(600.0 / 30.0) / max(config.n_categories - 1, 1)
+        log_mass_centre = math.log(30.0) + c * math.log(600.0 / 30.0) / max(
+            config.n_categories - 1, 1
+        )
         colour = rng.uniform(40, 220, 3)
         for k in range(config.objects_per_category):
-            objects.append({
-                "category": f"cat{c}",
-                "sim_mass_g": float(np.exp(log_mass_centre + rng.normal(0, 0.6))),
-                "sim_stiffness_n_per_mm": float(np.exp(rng.uniform(np.log(0.2), np.log(20.0)))),
-                "sim_friction": float(rng.uniform(0.25, 1.4)),
-                "colour": np.clip(colour + rng.normal(0, 25, 3), 0, 255),
-                "size": float(rng.uniform(0.6, 1.0)),
-            })
+            objects.append(
+                {
+                    "category": f"cat{c}",
+                    "sim_mass_g": float(np.exp(log_mass_centre + rng.normal(0, 0.6))),
+                    "sim_stiffness_n_per_mm": float(np.exp(rng.uniform(np.log(0.2), np.log(20.0)))),
+                    "sim_friction": float(rng.uniform(0.25, 1.4)),
+                    "colour": np.clip(colour + rng.normal(0, 25, 3), 0, 255),
+                    "size": float(rng.uniform(0.6, 1.0)),
+                }
+            )
     for p in range(config.n_ood_pairs):
         twin = dict(objects[p * config.objects_per_category])
         base = dict(twin, colour=twin["colour"].copy())
@@ -101,7 +119,9 @@ def _sample_objects(config: SyntheticConfig, rng: np.random.Generator) -> list[d
             objects.append(dict(obj, ood_pair=f"pair{p}", ood_member=tag))
     for i, obj in enumerate(objects):
         obj["object_id"] = f"obj{i:03d}"
-        obj["name"] = f"{obj['category']} object {i}" + (f" (OOD {obj['ood_pair']})" if obj.get("ood_pair") else "")
+        obj["name"] = f"{obj['category']} object {i}" + (
+            f" (OOD {obj['ood_pair']})" if obj.get("ood_pair") else ""
+        )
     return objects
 
 
@@ -121,7 +141,11 @@ def _measure(obj: dict, rng: np.random.Generator) -> dict:
     angles = np.arctan(obj["sim_friction"]) + rng.normal(0, np.deg2rad(0.5), N_TRIALS)
     friction = friction_from_angle(np.clip(angles, 0.01, 1.5))
     row = {}
-    for name, values in (("mass_g", mass), ("stiffness_n_per_mm", np.array(stiffness)), ("friction", friction)):
+    for name, values in (
+        ("mass_g", mass),
+        ("stiffness_n_per_mm", np.array(stiffness)),
+        ("friction", friction),
+    ):
         row[f"{name}_mean"], row[f"{name}_std"] = trial_stats(values)
         for i, v in enumerate(values):
             row[f"{name}_{i + 1}"] = float(v)
@@ -149,7 +173,9 @@ def _episode_arrays(obj: dict, protocol: str, config: SyntheticConfig, rng: np.r
     video = np.empty((frames.size, h, w, 3), np.float64)
     for i in range(frames.size):
         block = (np.abs(xx - cx[i]) < half_w[i]) & (np.abs(yy - cy[i]) < half_h)
-        hand = (np.abs(xx - (cx[i] + half_w[i] + 6 + 4 * approach[i])) < 5) & (np.abs(yy - cy[i]) < 12)
+        hand = (np.abs(xx - (cx[i] + half_w[i] + 6 + 4 * approach[i])) < 5) & (
+            np.abs(yy - cy[i]) < 12
+        )
         frame = np.where(block[..., None], obj["colour"], base)
         video[i] = np.where(hand[..., None], 25.0, frame)
     video += rng.normal(0, 3, video.shape)
@@ -163,14 +189,20 @@ def _episode_arrays(obj: dict, protocol: str, config: SyntheticConfig, rng: np.r
         ramp = min(1.0, (t - contact + 1) / 4.0)
         drift = 0.4 * (t - contact) / mu  # slipperier objects slide across the pad
         for finger, share in enumerate((1.0, 1.0, 0.5)):
-            blob = np.exp(-((py - pad_h / 2 - drift) ** 2 + (px - pad_w / 2) ** 2) / (2 * radius**2))
-            tactile[t, finger * pad_h : (finger + 1) * pad_h] = 200.0 * min(grip / 6.0, 1.0) * share * ramp * blob
+            blob = np.exp(
+                -((py - pad_h / 2 - drift) ** 2 + (px - pad_w / 2) ** 2) / (2 * radius**2)
+            )
+            tactile[t, finger * pad_h : (finger + 1) * pad_h] = (
+                200.0 * min(grip / 6.0, 1.0) * share * ramp * blob
+            )
     tactile += np.abs(rng.normal(0, 1.5, tactile.shape)) * (tactile > 1)
     tactile_u8 = np.clip(np.round(tactile), 0, 255).astype(np.uint8)
     return video_u8[N_PRECONTACT:], tactile_u8, video_u8[:N_PRECONTACT], contact
 
 
-def write_synthetic_dataset(dataset_dir, config: SyntheticConfig = PRESETS["tiny"], *, progress: bool = False) -> dict:
+def write_synthetic_dataset(
+    dataset_dir, config: SyntheticConfig = PRESETS["tiny"], *, progress: bool = False
+) -> dict:
     """Write objects.csv, every episode, manifest.json and ontology.json into `dataset_dir`.
 
     Returns a summary dict (objects, episodes, dataset_dir).
@@ -182,14 +214,22 @@ def write_synthetic_dataset(dataset_dir, config: SyntheticConfig = PRESETS["tiny
     for obj in objects:
         row = {key: obj[key] for key in ("object_id", "name", "category")}
         row.update(_measure(obj, rng))
-        row.update({key: obj[key] for key in ("sim_mass_g", "sim_stiffness_n_per_mm", "sim_friction")})
+        row.update(
+            {key: obj[key] for key in ("sim_mass_g", "sim_stiffness_n_per_mm", "sim_friction")}
+        )
         row["ood_pair"] = obj.get("ood_pair")
         row.update({f"colour_{c}": float(v) for c, v in zip("rgb", obj["colour"])})
         rows.append(row)
     write_objects_table(dataset_dir, rows)
-    jobs = [(obj, protocol, trial) for obj in objects for protocol in PROTOCOLS
-            for trial in range(config.trials_per_protocol)]
-    for i, (obj, protocol, trial) in enumerate(tqdm(jobs, desc="synthetic", unit="episode", disable=not progress)):
+    jobs = [
+        (obj, protocol, trial)
+        for obj in objects
+        for protocol in PROTOCOLS
+        for trial in range(config.trials_per_protocol)
+    ]
+    for i, (obj, protocol, trial) in enumerate(
+        tqdm(jobs, desc="synthetic", unit="episode", disable=not progress)
+    ):
         episode_rng = np.random.default_rng([config.seed, i])
         rgb, tactile, precontact, contact = _episode_arrays(obj, protocol, config, episode_rng)
         episode_id = default_episode_id(obj["object_id"], protocol, trial)
@@ -215,14 +255,19 @@ def write_synthetic_dataset(dataset_dir, config: SyntheticConfig = PRESETS["tiny
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("dataset_dir", type=Path)
     parser.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     config = dataclasses.replace(PRESETS[args.preset], seed=args.seed)
     summary = write_synthetic_dataset(args.dataset_dir, config, progress=True)
-    print(f"wrote {summary['episodes']} episodes of {summary['objects']} objects to {summary['dataset_dir']}")
+    print(
+        f"wrote {summary['episodes']} episodes of {summary['objects']} objects "
+        f"to {summary['dataset_dir']}"
+    )
     return 0
 
 

@@ -67,20 +67,40 @@ def _check_objects(rows: list[dict]) -> list[Problem]:
                 low, inclusive = VALUE_RANGES[column]
                 if value < low or (value == low and not inclusive):
                     problems.append(
-                        Problem("objects.csv", field, f"{value} out of range, expected {'>=' if inclusive else '>'} {low}")
+                        Problem(
+                            "objects.csv",
+                            field,
+                            f"{value} out of range, expected {'>=' if inclusive else '>'} {low}",
+                        )
                     )
-            elif column in OPTIONAL_FLOAT_COLUMNS and value <= 0 and not column.startswith("friction_"):
-                problems.append(Problem("objects.csv", field, f"{value} out of range, expected > 0"))
+            elif (
+                column in OPTIONAL_FLOAT_COLUMNS
+                and value <= 0
+                and not column.startswith("friction_")
+            ):
+                problems.append(
+                    Problem("objects.csv", field, f"{value} out of range, expected > 0")
+                )
             elif column in OPTIONAL_FLOAT_COLUMNS and value < 0:
-                problems.append(Problem("objects.csv", field, f"{value} out of range, expected >= 0"))
+                problems.append(
+                    Problem("objects.csv", field, f"{value} out of range, expected >= 0")
+                )
     tags = Counter(r.get("ood_pair") for r in rows if r.get("ood_pair"))
     for tag, count in sorted(tags.items()):
         if count != 2:
-            problems.append(Problem("objects.csv", "ood_pair", f"tag {tag!r} is used by {count} object(s), expected 2"))
+            problems.append(
+                Problem(
+                    "objects.csv",
+                    "ood_pair",
+                    f"tag {tag!r} is used by {count} object(s), expected 2",
+                )
+            )
     return problems
 
 
-def _check_manifest(dataset_dir: Path, checksums: bool, n_objects: int, n_episodes: int) -> list[Problem]:
+def _check_manifest(
+    dataset_dir: Path, checksums: bool, n_objects: int, n_episodes: int
+) -> list[Problem]:
     try:
         manifest = read_manifest(dataset_dir)
     except DatasetError as error:
@@ -88,13 +108,19 @@ def _check_manifest(dataset_dir: Path, checksums: bool, n_objects: int, n_episod
     problems = []
     if manifest.get("format") != FORMAT_NAME or manifest.get("format_version") != FORMAT_VERSION:
         problems.append(
-            Problem(MANIFEST_FILE, "format_version", f"{manifest.get('format')!r} v{manifest.get('format_version')!r}, "
-                    f"expected {FORMAT_NAME!r} v{FORMAT_VERSION}")
+            Problem(
+                MANIFEST_FILE,
+                "format_version",
+                f"{manifest.get('format')!r} v{manifest.get('format_version')!r}, "
+                f"expected {FORMAT_NAME!r} v{FORMAT_VERSION}",
+            )
         )
     counts = manifest.get("counts", {})
     for name, actual in (("objects", n_objects), ("episodes", n_episodes)):
         if counts.get(name) != actual:
-            problems.append(Problem(MANIFEST_FILE, f"counts.{name}", f"{counts.get(name)!r}, found {actual}"))
+            problems.append(
+                Problem(MANIFEST_FILE, f"counts.{name}", f"{counts.get(name)!r}, found {actual}")
+            )
     listed = manifest.get("files", {})
     present = set(manifest_files(dataset_dir))
     for name in sorted(set(listed) - present):
@@ -139,7 +165,9 @@ def validate_dataset(
 
     episodes_per_object: Counter = Counter()
     trials: Counter = Counter()
-    for index, episode_id in enumerate(tqdm(episode_ids, desc="validate", unit="episode", disable=not progress)):
+    for index, episode_id in enumerate(
+        tqdm(episode_ids, desc="validate", unit="episode", disable=not progress)
+    ):
         path = episode_path(dataset_dir, episode_id)
         file = f"{EPISODES_DIR}/{path.name}"
         try:
@@ -152,33 +180,51 @@ def validate_dataset(
         n_frames = episode["rgb"].shape[0] if episode["rgb"].ndim >= 1 else None
         found = check_episode_arrays(arrays, file) + check_episode_attrs(attrs, file, n_frames)
         if attrs.get("episode_id") != episode_id:
-            found.append(Problem(file, "@episode_id", f"{attrs.get('episode_id')!r} differs from file stem"))
+            found.append(
+                Problem(file, "@episode_id", f"{attrs.get('episode_id')!r} differs from file stem")
+            )
         object_id = attrs.get("object_id")
         if isinstance(object_id, str):
             episodes_per_object[object_id] += 1
             if object_id not in objects:
-                found.append(Problem(file, "@object_id", f"extra object {object_id!r}: not in objects.csv"))
-            trials[(object_id, attrs.get("protocol"), attrs.get("embodiment"), attrs.get("trial"))] += 1
+                found.append(
+                    Problem(file, "@object_id", f"extra object {object_id!r}: not in objects.csv")
+                )
+            trials[
+                (object_id, attrs.get("protocol"), attrs.get("embodiment"), attrs.get("trial"))
+            ] += 1
         problems += found
         if not found and on_episode is not None:
             on_episode(index, episode)
 
     for object_id in sorted(set(objects) - set(episodes_per_object)):
-        problems.append(Problem("objects.csv", f"object {object_id}", "missing object: no episode records it"))
+        problems.append(
+            Problem("objects.csv", f"object {object_id}", "missing object: no episode records it")
+        )
     for (object_id, protocol, embodiment, trial), count in sorted(trials.items(), key=str):
         if count > 1:
             problems.append(
-                Problem(EPISODES_DIR, f"object {object_id}",
-                        f"{count} episodes share protocol={protocol}, embodiment={embodiment}, trial={trial}")
+                Problem(
+                    EPISODES_DIR,
+                    f"object {object_id}",
+                    f"{count} episodes share protocol={protocol}, "
+                    f"embodiment={embodiment}, trial={trial}",
+                )
             )
     if held_out and rows:
-        per_category = Counter(r.get("category") for r in rows if r.get("category") and not r.get("ood_pair"))
+        per_category = Counter(
+            r.get("category") for r in rows if r.get("category") and not r.get("ood_pair")
+        )
         for category, count in sorted(per_category.items()):
             if count < MIN_HELD_OUT_OBJECTS:
                 problems.append(
-                    Problem("objects.csv", f"category {category}",
-                            f"{count} object(s) without an ood_pair tag; the held-out-object split needs "
-                            f"at least {MIN_HELD_OUT_OBJECTS}")
+                    Problem(
+                        "objects.csv",
+                        f"category {category}",
+                        f"{count} object(s) without an ood_pair tag; "
+                        "the held-out-object split needs "
+                        f"at least {MIN_HELD_OUT_OBJECTS}",
+                    )
                 )
     if (dataset_dir / ONTOLOGY_FILE).exists():
         try:
@@ -189,20 +235,27 @@ def validate_dataset(
 
 
 def check_dataset(dataset_dir, **kwargs) -> None:
-    """Raise DatasetError carrying every problem unless the dataset is valid (kwargs: validate_dataset)."""
+    """Raise DatasetError listing every problem of an invalid dataset (kwargs: validate_dataset)."""
     problems = validate_dataset(dataset_dir, **kwargs)
     if problems:
         raise DatasetError(problems)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("dataset_dir", type=Path)
     parser.add_argument("--no-checksums", action="store_true", help="skip sha256 verification")
-    parser.add_argument("--no-held-out", action="store_true", help="allow categories with fewer than 3 objects")
+    parser.add_argument(
+        "--no-held-out", action="store_true", help="allow categories with fewer than 3 objects"
+    )
     args = parser.parse_args(argv)
     problems = validate_dataset(
-        args.dataset_dir, checksums=not args.no_checksums, held_out=not args.no_held_out, progress=True
+        args.dataset_dir,
+        checksums=not args.no_checksums,
+        held_out=not args.no_held_out,
+        progress=True,
     )
     for problem in problems:
         print(problem)

@@ -29,32 +29,45 @@ def _write(path, columns, rows):
 def raw(tmp_path):
     rng = np.random.default_rng(0)
     root = tmp_path / "raw"
-    _write(root / "objects.csv", ["object_id", "name", "category", "ood_pair", "colour"],
-           [[o, f"a {o}", "kitchen", "", "red"] for o in TRUTH])
+    _write(
+        root / "objects.csv",
+        ["object_id", "name", "category", "ood_pair", "colour"],
+        [[o, f"a {o}", "kitchen", "", "red"] for o in TRUTH],
+    )
     mass_rows, friction_rows = [], []
     for object_id, (mass, k, mu) in TRUTH.items():
         for trial in range(5):
             mass_rows.append([object_id, trial, round(mass + rng.normal(0, 0.2), 1)])
-            friction_rows.append([object_id, trial, math.degrees(math.atan(mu)) + rng.normal(0, 0.3)])
+            friction_rows.append(
+                [object_id, trial, math.degrees(math.atan(mu)) + rng.normal(0, 0.3)]
+            )
             fs = 250.0
             t = np.arange(0, 1.6, 1 / fs)
             x = np.where(t < 1.0, 2.0 * t, 2.0 * (1 - (t - 1.0) / 0.6))
             force = np.where(t < 1.0, k * x, 0.5 * k * x) + rng.normal(0, 0.01 * k, t.size)
             separation = 30.0 - x + rng.normal(0, 0.003, t.size)
             if object_id == "ball":  # a rig that logs the summed force and the finger gap directly
-                _write(root / "pinch" / f"{object_id}_{trial}.csv", ["time_s", "force_n", "separation_mm"],
-                       zip(t, force, separation))
+                _write(
+                    root / "pinch" / f"{object_id}_{trial}.csv",
+                    ["time_s", "force_n", "separation_mm"],
+                    zip(t, force, separation),
+                )
             else:  # a rig that logs normalised readings per finger
                 (a_t, b_t), (a_i, b_i) = CALIBRATION["thumb"], CALIBRATION["index"]
                 s_thumb, s_index = (force / 2 - b_t) / a_t, (force / 2 - b_i) / a_i
-                _write(root / "pinch" / f"{object_id}_{trial}.csv",
-                       ["time_s", "thumb_reading", "index_reading", "displacement_mm"],
-                       zip(t, s_thumb, s_index, x))
+                _write(
+                    root / "pinch" / f"{object_id}_{trial}.csv",
+                    ["time_s", "thumb_reading", "index_reading", "displacement_mm"],
+                    zip(t, s_thumb, s_index, x),
+                )
     _write(root / "mass.csv", ["object_id", "trial", "mass_g"], mass_rows)
     _write(root / "friction.csv", ["object_id", "trial", "angle_deg"], friction_rows)
     loads = np.linspace(0.5, 8.0, 6)
-    _write(root / "calibration.csv", ["finger", "load_n", "reading"],
-           [[finger, f, (f - b) / a] for finger, (a, b) in CALIBRATION.items() for f in loads])
+    _write(
+        root / "calibration.csv",
+        ["finger", "load_n", "reading"],
+        [[finger, f, (f - b) / a] for finger, (a, b) in CALIBRATION.items() for f in loads],
+    )
     return root
 
 
@@ -65,8 +78,9 @@ def test_annotate_recovers_known_labels(raw, tmp_path):
     for object_id, (mass, k, mu) in TRUTH.items():
         row = rows[object_id]
         masses = [row[f"mass_g_{i}"] for i in range(1, 6)]
-        assert row["mass_g_mean"] == pytest.approx(np.mean(masses)) and row["mass_g_std"] == pytest.approx(
-            np.std(masses, ddof=1))
+        assert row["mass_g_mean"] == pytest.approx(np.mean(masses)) and row[
+            "mass_g_std"
+        ] == pytest.approx(np.std(masses, ddof=1))
         assert row["mass_g_mean"] == pytest.approx(mass, abs=0.5)
         assert row["stiffness_n_per_mm_mean"] == pytest.approx(k, rel=0.03)
         assert row["friction_mean"] == pytest.approx(mu, rel=0.03)
@@ -78,7 +92,9 @@ def test_annotate_reports_every_problem(raw):
         csv.writer(f).writerow(["ghost", 0, 1.0])
     (raw / "pinch" / "sponge_4.csv").unlink()
     lines = (raw / "friction.csv").read_text().splitlines()
-    (raw / "friction.csv").write_text("\n".join(lines[:-1]) + "\n")  # ball loses its last tilt trial
+    (raw / "friction.csv").write_text(
+        "\n".join(lines[:-1]) + "\n"
+    )  # ball loses its last tilt trial
     with pytest.raises(DatasetError) as info:
         AN.annotate(raw)
     found = {(p.file, p.field) for p in info.value.problems}

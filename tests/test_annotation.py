@@ -104,7 +104,9 @@ def test_friction_from_angle_and_trial_stats():
     angles = np.arctan(mu_true) + rng.normal(0, np.deg2rad(0.3), 5)
     mean, std = A.trial_stats(A.friction_from_angle(angles))
     values = list(np.tan(angles))
-    assert mean == pytest.approx(statistics.fmean(values)) and std == pytest.approx(statistics.stdev(values))
+    assert mean == pytest.approx(statistics.fmean(values)) and std == pytest.approx(
+        statistics.stdev(values)
+    )
     assert mean == pytest.approx(mu_true, abs=0.02)
     with pytest.raises(ValueError, match="2 trials"):
         A.trial_stats([1.0])

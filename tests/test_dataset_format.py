@@ -17,8 +17,15 @@ def _episode(T=6, seed=0, **overrides):
         "tactile": rng.integers(0, 256, (T, 180, 40), dtype=np.uint8),
         "precontact_rgb": rng.integers(0, 256, (5, 90, 160, 3), dtype=np.uint8),
         "timestamps": np.arange(T) / 30.0 + 0.5,
-        "attrs": {"episode_id": "mug-vertical-00", "object_id": "mug", "protocol": "vertical",
-                  "embodiment": "human", "trial": 0, "contact_index": 2, "fps": 30.0},
+        "attrs": {
+            "episode_id": "mug-vertical-00",
+            "object_id": "mug",
+            "protocol": "vertical",
+            "embodiment": "human",
+            "trial": 0,
+            "contact_index": 2,
+            "fps": 30.0,
+        },
     }
     arrays.update(overrides)
     return arrays
@@ -58,20 +65,25 @@ def test_write_episode_refuses_bad_arrays(tmp_path, override, field, words):
     path = F.episode_path(tmp_path, "mug-vertical-00")
     with pytest.raises(F.DatasetError) as info:
         F.write_episode(path, **_episode(**override))
-    assert any(p.file == "episodes/mug-vertical-00.hdf5" and p.field == field and words in p.message
-               for p in info.value.problems), info.value
+    assert any(
+        p.file == "episodes/mug-vertical-00.hdf5" and p.field == field and words in p.message
+        for p in info.value.problems
+    ), info.value
     assert not path.exists() and not list(tmp_path.glob("episodes/*"))
 
 
-@pytest.mark.parametrize("attrs,field", [
-    ({"contact_index": 6}, "@contact_index"),
-    ({"contact_index": -1}, "@contact_index"),
-    ({"protocol": "spinning"}, "@protocol"),
-    ({"embodiment": "alien"}, "@embodiment"),
-    ({"trial": "first"}, "@trial"),
-    ({"episode_id": "other"}, "@episode_id"),
-    ({"fps": 0.0}, "@fps"),
-])
+@pytest.mark.parametrize(
+    "attrs,field",
+    [
+        ({"contact_index": 6}, "@contact_index"),
+        ({"contact_index": -1}, "@contact_index"),
+        ({"protocol": "spinning"}, "@protocol"),
+        ({"embodiment": "alien"}, "@embodiment"),
+        ({"trial": "first"}, "@trial"),
+        ({"episode_id": "other"}, "@episode_id"),
+        ({"fps": 0.0}, "@fps"),
+    ],
+)
 def test_write_episode_refuses_bad_attrs(tmp_path, attrs, field):
     episode = _episode()
     episode["attrs"].update(attrs)
@@ -109,21 +121,37 @@ def test_truncated_episode_is_reported(tmp_path):
 
 
 def _object_row(i, **extra):
-    return {"object_id": f"o{i}", "name": f"object, {i}", "category": "cup", "mass_g_mean": 0.1 + i / 3,
-            "mass_g_std": 1e-17, "stiffness_n_per_mm_mean": 2.0, "stiffness_n_per_mm_std": 0.0,
-            "friction_mean": 0.5, "friction_std": 0.1, **extra}
+    return {
+        "object_id": f"o{i}",
+        "name": f"object, {i}",
+        "category": "cup",
+        "mass_g_mean": 0.1 + i / 3,
+        "mass_g_std": 1e-17,
+        "stiffness_n_per_mm_mean": 2.0,
+        "stiffness_n_per_mm_std": 0.0,
+        "friction_mean": 0.5,
+        "friction_std": 0.1,
+        **extra,
+    }
 
 
 def test_objects_table_round_trip(tmp_path):
-    rows = [_object_row(0, colour="red", hue=0.25, ood_pair="p"), _object_row(1, hue=None, sim_mass_g=3.5)]
+    rows = [
+        _object_row(0, colour="red", hue=0.25, ood_pair="p"),
+        _object_row(1, hue=None, sim_mass_g=3.5),
+    ]
     F.write_objects_table(tmp_path, rows)
     header = (tmp_path / "objects.csv").read_text().splitlines()[0].split(",")
     assert header[: len(F.REQUIRED_COLUMNS)] == list(F.REQUIRED_COLUMNS)
     back = F.read_objects_table(tmp_path)
     assert back[0]["mass_g_mean"] == rows[0]["mass_g_mean"] and back[0]["mass_g_std"] == 1e-17
-    assert back[0]["name"] == "object, 0" and back[0]["colour"] == "red" and back[1]["colour"] is None
+    assert (
+        back[0]["name"] == "object, 0" and back[0]["colour"] == "red" and back[1]["colour"] is None
+    )
     assert back[0]["hue"] == 0.25 and back[1]["hue"] is None and back[1]["sim_mass_g"] == 3.5
-    assert back[0]["ood_pair"] == "p" and back[1]["ood_pair"] is None and back[0]["sim_mass_g"] is None
+    assert (
+        back[0]["ood_pair"] == "p" and back[1]["ood_pair"] is None and back[0]["sim_mass_g"] is None
+    )
 
 
 def test_objects_table_errors(tmp_path):

@@ -1,4 +1,4 @@
-"""Flow cache: correct pairs and values, per-pad tactile flow, resume after interruption, atomicity."""
+"""Flow cache: pairs and values, per-pad tactile flow, resume after interruption, atomicity."""
 
 import shutil
 
@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from data_pipeline import flow_cache as FC
-from data_pipeline.dataset_format import episode_path, list_episode_ids, read_episode, write_manifest
+from data_pipeline.dataset_format import (
+    episode_path,
+    list_episode_ids,
+    read_episode,
+    write_manifest,
+)
 from data_pipeline.synthetic import SyntheticConfig, write_synthetic_dataset
 from vitacphys_jax.windows import flow_pairs
 
@@ -36,11 +41,15 @@ def _cached(folder, config=FC.DEFAULT_FLOW):
 def test_shift_gives_the_expected_flow_and_pads_do_not_bleed():
     rng = np.random.default_rng(0)
     texture = cv2.GaussianBlur(rng.integers(0, 256, (120, 220)).astype(np.uint8), (0, 0), 2.0)
-    rgb = np.stack([np.repeat(texture[10:100, 10 + s : 170 + s, None], 3, axis=2) for s in (0, 1, 2)])
+    rgb = np.stack(
+        [np.repeat(texture[10:100, 10 + s : 170 + s, None], 3, axis=2) for s in (0, 1, 2)]
+    )
     pad = cv2.GaussianBlur(rng.integers(0, 256, (80, 60)).astype(np.uint8), (0, 0), 1.5)
     tactile = np.zeros((3, 180, 40), np.uint8)
     for i, s in enumerate((0, 1, 2)):
-        tactile[i, :60] = pad[5 + s : 65 + s, 10:50]  # only the thumb pad moves (down by 1 px/frame)
+        tactile[i, :60] = pad[
+            5 + s : 65 + s, 10:50
+        ]  # only the thumb pad moves (down by 1 px/frame)
         tactile[i, 60:120] = pad[5:65, 10:50]  # index pad static and textured
     pairs, rgb_flow, tactile_flow = FC.compute_episode_flow(rgb, tactile, 0)
     np.testing.assert_array_equal(pairs, [(0, 2), (0, 1)])
@@ -60,8 +69,12 @@ def test_shift_gives_the_expected_flow_and_pads_do_not_bleed():
     stacked = FC.FlowConfig(tactile_per_pad=False)
     _, _, moving_stacked = FC.compute_episode_flow(rgb, tactile, 0, stacked)
     _, _, still_stacked = FC.compute_episode_flow(rgb, still, 0, stacked)
-    leak = np.abs(moving_stacked[0, 60:70].astype(np.float32) - still_stacked[0, 60:70].astype(np.float32))
-    assert leak.max() > 0.1  # computed on the stacked image, thumb motion does bleed into the index pad
+    leak = np.abs(
+        moving_stacked[0, 60:70].astype(np.float32) - still_stacked[0, 60:70].astype(np.float32)
+    )
+    assert (
+        leak.max() > 0.1
+    )  # computed on the stacked image, thumb motion does bleed into the index pad
 
 
 def test_build_matches_direct_computation_and_skips_when_done(fresh):
@@ -71,7 +84,9 @@ def test_build_matches_direct_computation_and_skips_when_done(fresh):
     for episode_id in ids[:2]:
         episode = read_episode(episode_path(fresh, episode_id))
         c = episode["attrs"]["contact_index"]
-        pairs, rgb_flow, tactile_flow = FC.compute_episode_flow(episode["rgb"], episode["tactile"], c)
+        pairs, rgb_flow, tactile_flow = FC.compute_episode_flow(
+            episode["rgb"], episode["tactile"], c
+        )
         np.testing.assert_array_equal(pairs, flow_pairs(7, c))
         got = FC.read_episode_flow(fresh, episode_id, length=7, contact=c)
         np.testing.assert_array_equal(got[0], rgb_flow)
@@ -88,10 +103,12 @@ def test_resume_after_interruption_never_exposes_partial_files(fresh, monkeypatc
     def crash_while_writing_the_third(path, *args, **kwargs):
         calls["n"] += 1
         if calls["n"] == 3:  # die half way through writing a file
+
             def broken_create(self, name, *a, **k):
                 if name == "tactile_flow":
                     raise KeyboardInterrupt("killed")
                 return original_create(self, name, *a, **k)
+
             monkeypatch.setattr(h5py.Group, "create_dataset", broken_create)
         return original_write(path, *args, **kwargs)
 
@@ -101,7 +118,9 @@ def test_resume_after_interruption_never_exposes_partial_files(fresh, monkeypatc
         FC.build_flow_cache(fresh, processes=0, progress=False)
     monkeypatch.undo()
     files = _cached(fresh)
-    assert files == sorted(["params.json", *(f"{e}.hdf5" for e in ids[:2])])  # no temp, no partial file
+    assert files == sorted(
+        ["params.json", *(f"{e}.hdf5" for e in ids[:2])]
+    )  # no temp, no partial file
     resumed = FC.build_flow_cache(fresh, processes=0, progress=False)
     assert resumed["computed"] == len(ids) - 2 and resumed["skipped"] == 2
     reference = fresh.parent / "reference"
@@ -120,7 +139,9 @@ def test_changed_parameters_or_episode_invalidate(fresh):
     other = FC.FlowConfig(rgb=FC.FarnebackParams(winsize=21))
     assert other.key() != FC.DEFAULT_FLOW.key()
     assert FC.FlowConfig(tactile_per_pad=False).key() != FC.DEFAULT_FLOW.key()
-    assert FC.build_flow_cache(fresh, other, processes=0, progress=False)["computed"] == len(list_episode_ids(fresh))
+    assert FC.build_flow_cache(fresh, other, processes=0, progress=False)["computed"] == len(
+        list_episode_ids(fresh)
+    )
     episode_id = list_episode_ids(fresh)[0]
     with h5py.File(episode_path(fresh, episode_id), "a") as f:
         f.attrs["trial"] = 7  # any rewrite of an episode changes its checksum

@@ -1,17 +1,24 @@
-"""Loading a dataset folder onto the device: frames, flows, labels and text line up with the files."""
+"""Loading a dataset onto the device: frames, flows, labels and text line up with the files."""
 
 import jax
 import numpy as np
 import pytest
 
 from data_pipeline import flow_cache as FC
-from data_pipeline.dataset_format import DatasetError, episode_path, read_episode, read_objects_table
+from data_pipeline.dataset_format import (
+    DatasetError,
+    episode_path,
+    read_episode,
+    read_objects_table,
+)
 from data_pipeline.loader import load_dataset
 from data_pipeline.ontology import read_ontology
 from data_pipeline.synthetic import SyntheticConfig, write_synthetic_dataset
 from vitacphys_jax import windows as W
 
-CONFIG = SyntheticConfig(n_categories=2, objects_per_category=3, n_ood_pairs=1, n_frames=9, contact_max=4)
+CONFIG = SyntheticConfig(
+    n_categories=2, objects_per_category=3, n_ood_pairs=1, n_frames=9, contact_max=4
+)
 
 
 @pytest.fixture(scope="module")
@@ -31,9 +38,14 @@ def test_episode_table_and_labels(loaded):
         row = objects[object_id]
         want_mass = sum(row["mass_g_mean"] >= b for b in ontology.mass_boundaries)
         want_friction = sum(row["friction_mean"] >= b for b in ontology.friction_boundaries)
-        assert int(windows.mass_class[i]) == want_mass and int(windows.friction_class[i]) == want_friction
+        assert (
+            int(windows.mass_class[i]) == want_mass
+            and int(windows.friction_class[i]) == want_friction
+        )
         assert float(windows.stiffness[i]) == np.float32(row["stiffness_n_per_mm_mean"])
-    assert windows.text.shape == (len(episodes), 257, 16) and not np.asarray(windows.text_mask).any()
+    assert (
+        windows.text.shape == (len(episodes), 257, 16) and not np.asarray(windows.text_mask).any()
+    )
 
 
 def test_gathered_windows_equal_the_files(loaded):
@@ -48,7 +60,9 @@ def test_gathered_windows_equal_the_files(loaded):
         sampled = [max(t - 28 + 2 * j, c) for j in range(15)]
         np.testing.assert_array_equal(batch["rgb"][i], episode["rgb"][sampled])
         np.testing.assert_array_equal(batch["tactile"][i, ..., 0], episode["tactile"][sampled])
-        pairs, rgb_flow, tactile_flow = FC.compute_episode_flow(episode["rgb"], episode["tactile"], c)
+        pairs, rgb_flow, tactile_flow = FC.compute_episode_flow(
+            episode["rgb"], episode["tactile"], c
+        )
         index = {tuple(map(int, p)): k for k, p in enumerate(pairs)}
         for j in range(14):
             a, b = sampled[j], sampled[j + 1]
@@ -61,7 +75,9 @@ def test_gathered_windows_equal_the_files(loaded):
 def test_text_features_and_splits(loaded):
     n = len(loaded.episodes)
     text = np.random.default_rng(0).normal(size=(n, 257, 8)).astype(np.float16)
-    again = load_dataset(loaded.dataset_dir, text=text, checksums=False, build_flow=False, progress=False)
+    again = load_dataset(
+        loaded.dataset_dir, text=text, checksums=False, build_flow=False, progress=False
+    )
     np.testing.assert_array_equal(np.asarray(again.windows.text), text)
     assert np.asarray(again.windows.text_mask).all()
     with pytest.raises(DatasetError, match="text features"):

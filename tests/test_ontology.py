@@ -31,7 +31,9 @@ def test_kmeans_boundaries_match_sklearn_for_every_seed(trial):
     np.testing.assert_array_equal(ours, O.midpoints(O.kmeans_1d(rng.permutation(x))))
     for seed in range(3):
         km = KMeans(n_clusters=3, n_init=100, random_state=seed, tol=0).fit(x[:, None])
-        np.testing.assert_allclose(ours, O.midpoints(np.sort(km.cluster_centers_.ravel())), rtol=1e-9)
+        np.testing.assert_allclose(
+            ours, O.midpoints(np.sort(km.cluster_centers_.ravel())), rtol=1e-9
+        )
 
 
 def test_kmeans_is_never_worse_than_a_single_lloyd_run():
@@ -45,7 +47,9 @@ def test_kmeans_is_never_worse_than_a_single_lloyd_run():
 
 def test_classify_boundaries_and_backends():
     b = [1.0, 3.0]
-    np.testing.assert_array_equal(O.classify(np.array([0.5, 1.0, 2.9, 3.0, 7.0]), b), [0, 1, 1, 2, 2])
+    np.testing.assert_array_equal(
+        O.classify(np.array([0.5, 1.0, 2.9, 3.0, 7.0]), b), [0, 1, 1, 2, 2]
+    )
     np.testing.assert_array_equal(np.asarray(O.classify(jnp.array([[0.5, 3.5]]), b)), [[0, 2]])
     assert O.classify(np.array(2.0), b) == 1
 
@@ -61,7 +65,9 @@ def test_stiffness_quantile_bins_hold_a_tenth_each():
 
 def test_ontology_validation_and_round_trip():
     rng = np.random.default_rng(4)
-    onto = O.fit_ontology(rng.uniform(5, 900, 30), rng.uniform(0.2, 1.5, 30), rng.uniform(0.1, 20, 30))
+    onto = O.fit_ontology(
+        rng.uniform(5, 900, 30), rng.uniform(0.2, 1.5, 30), rng.uniform(0.1, 20, 30)
+    )
     assert O.Ontology.from_dict(json.loads(json.dumps(onto.to_dict()))) == onto
     with pytest.raises(ValueError, match="between centroids"):
         O.Ontology((1.0, 2.0, 3.0), (2.5, 2.6), (1.0, 2.0, 3.0), (1.5, 2.5), tuple(range(9)), 3)
@@ -72,9 +78,17 @@ def test_ontology_validation_and_round_trip():
 def _rows(n, seed):
     rng = np.random.default_rng(seed)
     return [
-        {"object_id": f"o{i}", "name": f"o{i}", "category": "c", "mass_g_mean": float(rng.uniform(5, 900)),
-         "mass_g_std": 0.1, "stiffness_n_per_mm_mean": float(rng.uniform(0.1, 20)), "stiffness_n_per_mm_std": 0.1,
-         "friction_mean": float(rng.uniform(0.2, 1.5)), "friction_std": 0.01}
+        {
+            "object_id": f"o{i}",
+            "name": f"o{i}",
+            "category": "c",
+            "mass_g_mean": float(rng.uniform(5, 900)),
+            "mass_g_std": 0.1,
+            "stiffness_n_per_mm_mean": float(rng.uniform(0.1, 20)),
+            "stiffness_n_per_mm_std": 0.1,
+            "friction_mean": float(rng.uniform(0.2, 1.5)),
+            "friction_std": 0.01,
+        }
         for i in range(n)
     ]
 

@@ -11,7 +11,10 @@ CATEGORY_SIZES = {"cup": 3, "toy": 8, "box": 15, "ball": 4}
 def _objects():
     rows = []
     for category, n in CATEGORY_SIZES.items():
-        rows += [{"object_id": f"{category}{i:02d}", "category": category, "ood_pair": None} for i in range(n)]
+        rows += [
+            {"object_id": f"{category}{i:02d}", "category": category, "ood_pair": None}
+            for i in range(n)
+        ]
     rows += [{"object_id": f"twin{k}", "category": "toy", "ood_pair": "p0"} for k in "ab"]
     return rows
 
@@ -27,7 +30,14 @@ CATEGORY = {r["object_id"]: r["category"] for r in OBJECTS}
 
 
 def test_allocation_closest_to_8_1_1():
-    expected = {3: (1, 1, 1), 4: (2, 1, 1), 8: (6, 1, 1), 10: (8, 1, 1), 15: (12, 1, 2), 20: (16, 2, 2)}
+    expected = {
+        3: (1, 1, 1),
+        4: (2, 1, 1),
+        8: (6, 1, 1),
+        10: (8, 1, 1),
+        15: (12, 1, 2),
+        20: (16, 2, 2),
+    }
     for n, allocation in expected.items():
         assert S.held_out_allocation(n) == allocation
     with pytest.raises(ValueError, match=r"category 'mugs' has 2 object"):
@@ -41,7 +51,9 @@ def test_held_out_object_rules(seed):
     assert not (train & val or train & test or val & test)
     assert train | val | test == {r["object_id"] for r in OBJECTS} - OOD
     for category, n in CATEGORY_SIZES.items():
-        counts = tuple(sum(CATEGORY[o] == category for o in subset) for subset in (train, val, test))
+        counts = tuple(
+            sum(CATEGORY[o] == category for o in subset) for subset in (train, val, test)
+        )
         assert counts == S.held_out_allocation(n) and counts[1] >= 1 and counts[2] >= 1
     for name, objects in (("train", train), ("val", val), ("test", test)):
         episodes = getattr(split, name)
@@ -65,14 +77,20 @@ def test_one_shot_trains_on_one_object_per_category():
     for seed in range(3):
         split = S.one_shot_split(OBJECTS, EPISODES, seed)
         assert sorted(CATEGORY[o] for o in split.train_objects) == sorted(CATEGORY_SIZES)
-        assert set(split.test_objects) == {r["object_id"] for r in OBJECTS} - OOD - set(split.train_objects)
+        assert set(split.test_objects) == {r["object_id"] for r in OBJECTS} - OOD - set(
+            split.train_objects
+        )
         assert split.val.size == 0 and not split.val_objects
 
 
 def test_in_distribution_episode_level():
     split = S.in_distribution_split(OBJECTS, EPISODES, 0)
     n = 3 * sum(CATEGORY_SIZES.values())
-    assert (split.train.size, split.val.size, split.test.size) == (n - 2 * round(n / 10), round(n / 10), round(n / 10))
+    assert (split.train.size, split.val.size, split.test.size) == (
+        n - 2 * round(n / 10),
+        round(n / 10),
+        round(n / 10),
+    )
     together = np.concatenate([split.train, split.val, split.test])
     assert np.unique(together).size == together.size == n
     assert not {EPISODES[i] for i in together} & OOD
@@ -92,7 +110,9 @@ def test_ood_objects_excluded_or_tested():
 
 
 def test_too_small_category_is_an_error_naming_it():
-    rows = OBJECTS + [{"object_id": "lonely0", "category": "lamp", "ood_pair": None},
-                      {"object_id": "lonely1", "category": "lamp", "ood_pair": None}]
+    rows = OBJECTS + [
+        {"object_id": "lonely0", "category": "lamp", "ood_pair": None},
+        {"object_id": "lonely1", "category": "lamp", "ood_pair": None},
+    ]
     with pytest.raises(ValueError, match=r"category 'lamp' has 2 object"):
         S.held_out_object_split(rows, _episodes(rows), 0)

@@ -1,9 +1,14 @@
-"""The synthetic dataset is valid, seeded, and its signals and labels follow the object properties."""
+"""The synthetic dataset is valid and seeded; its signals and labels follow object properties."""
 
 import numpy as np
 import pytest
 
-from data_pipeline.dataset_format import episode_path, list_episode_ids, read_episode, read_objects_table
+from data_pipeline.dataset_format import (
+    episode_path,
+    list_episode_ids,
+    read_episode,
+    read_objects_table,
+)
 from data_pipeline.synthetic import SyntheticConfig, write_synthetic_dataset
 from data_pipeline.validate import validate_dataset
 
@@ -34,7 +39,9 @@ def test_measured_labels_track_truth_and_ood_pairs(pair):
     for row in rows:
         assert row["mass_g_mean"] == pytest.approx(row["sim_mass_g"], rel=0.02, abs=0.2)
         assert row["friction_mean"] == pytest.approx(row["sim_friction"], rel=0.05)
-        assert row["stiffness_n_per_mm_mean"] == pytest.approx(row["sim_stiffness_n_per_mm"], rel=0.1)
+        assert row["stiffness_n_per_mm_mean"] == pytest.approx(
+            row["sim_stiffness_n_per_mm"], rel=0.1
+        )
     twins = [r for r in rows if r["ood_pair"] == "pair0"]
     assert len(twins) == 2 and twins[0]["category"] == twins[1]["category"]
     assert [twins[0][f"colour_{c}"] for c in "rgb"] == [twins[1][f"colour_{c}"] for c in "rgb"]
@@ -50,6 +57,8 @@ def test_tactile_pressure_grows_with_mass_over_friction(pair):
         row = rows[episode["attrs"]["object_id"]]
         load.append(row["sim_mass_g"] / row["sim_friction"])
         pressure.append(episode["tactile"][-1].astype(np.float64).max())
-        assert not episode["tactile"][: episode["attrs"]["contact_index"]].any()  # silent before contact
+        assert not episode["tactile"][
+            : episode["attrs"]["contact_index"]
+        ].any()  # silent before contact
     rho = np.corrcoef(np.argsort(np.argsort(load)), np.argsort(np.argsort(pressure)))[0, 1]
     assert rho > 0.5

@@ -71,12 +71,15 @@ def test_missing_and_extra_objects(copy):
     assert extra and all("extra object" in p.message and last_object in p.message for p in extra)
 
 
-@pytest.mark.parametrize("name,value,field,words", [
-    ("rgb", np.zeros((8, 90, 160), np.uint8), "/rgb", "shape"),
-    ("tactile", np.zeros((8, 180, 40), np.float32), "/tactile", "dtype"),
-    ("timestamps", np.array([0, 1, 2, np.nan, 4, 5, 6, 7.0]), "/timestamps", "non-finite"),
-    ("timestamps", np.zeros(8), "/timestamps", "increasing"),
-])
+@pytest.mark.parametrize(
+    "name,value,field,words",
+    [
+        ("rgb", np.zeros((8, 90, 160), np.uint8), "/rgb", "shape"),
+        ("tactile", np.zeros((8, 180, 40), np.float32), "/tactile", "dtype"),
+        ("timestamps", np.array([0, 1, 2, np.nan, 4, 5, 6, 7.0]), "/timestamps", "non-finite"),
+        ("timestamps", np.zeros(8), "/timestamps", "increasing"),
+    ],
+)
 def test_wrong_arrays(copy, name, value, field, words):
     episode_id = list_episode_ids(copy)[3]
     _rewrite_dataset(copy, episode_id, name, value)
@@ -101,7 +104,9 @@ def test_truncated_hdf5(copy):
     path = episode_path(copy, episode_id)
     path.write_bytes(path.read_bytes()[:20000])
     problems = V.validate_dataset(copy)
-    assert any(p.file == f"episodes/{episode_id}.hdf5" and "cannot" in p.message for p in problems), problems
+    assert any(
+        p.file == f"episodes/{episode_id}.hdf5" and "cannot" in p.message for p in problems
+    ), problems
 
 
 def test_object_values_missing_label_and_small_category(copy):

@@ -31,7 +31,7 @@ def reference_window(frames_T, flows, t, c):
 
 @pytest.fixture(scope="module")
 def world():
-    """Random per-episode frames and a flow for every pair (keyed by pair), packed into a WindowDataset."""
+    """Random frames and a flow per pair (keyed by pair) per episode, packed in a WindowDataset."""
     rng = np.random.default_rng(0)
     length = np.array([t for t, _ in TABLES])
     contact = np.array([c for _, c in TABLES])
@@ -101,10 +101,23 @@ def test_gather_matches_reference_window_by_window(world):
     chex.assert_shape(batch["rgb_flow"], (m, 14, 90, 160, 2))
     chex.assert_shape(batch["tactile_flow"], (m, 14, 180, 40, 2))
     chex.assert_shape(batch["text"], (m, 257, 8))
-    expected_dtypes = {"rgb": np.uint8, "tactile": np.uint8, "rgb_flow": np.float16, "tactile_flow": np.float16,
-                       "text": np.float16, "text_mask": np.bool_, "mass_class": np.int32, "friction_class": np.int32,
-                       "stiffness": np.float32, "episode": np.int32, "t": np.int32, "weight": np.float32}
-    assert {k: np.dtype(v.dtype) for k, v in batch.items()} == {k: np.dtype(v) for k, v in expected_dtypes.items()}
+    expected_dtypes = {
+        "rgb": np.uint8,
+        "tactile": np.uint8,
+        "rgb_flow": np.float16,
+        "tactile_flow": np.float16,
+        "text": np.float16,
+        "text_mask": np.bool_,
+        "mass_class": np.int32,
+        "friction_class": np.int32,
+        "stiffness": np.float32,
+        "episode": np.int32,
+        "t": np.int32,
+        "weight": np.float32,
+    }
+    assert {k: np.dtype(v.dtype) for k, v in batch.items()} == {
+        k: np.dtype(v) for k, v in expected_dtypes.items()
+    }
     host = jax.tree.map(np.asarray, batch)
     for i in range(m):
         e, t = int(windows["episode"][i]), int(windows["t"][i])
@@ -145,7 +158,9 @@ def test_all_windows_covers_each_window_once_with_episode_weights():
     expected = [(e, t) for e in (2, 0, 1) for t in range(contact[e], length[e])]
     assert pairs == expected
     for e in range(3):
-        np.testing.assert_allclose(out["weight"][real & (out["episode"] == e)].sum(), 1.0, rtol=1e-6)
+        np.testing.assert_allclose(
+            out["weight"][real & (out["episode"] == e)].sum(), 1.0, rtol=1e-6
+        )
     assert np.all(out["weight"][~real] == 0) and (~real).sum() == out["episode"].size - m
     batches = W.as_batches(out, 8, drop_remainder=False)
     assert batches["t"].shape == (out["t"].size // 8, 8)
@@ -169,14 +184,25 @@ def test_layout_and_validation_errors(world):
     dataset = world[0]
     lay = W.layout(np.asarray(dataset.length), np.asarray(dataset.contact))
     assert lay.n_frames == sum(T - c for T, c in TABLES) == dataset.rgb.shape[0]
-    assert lay.n_flow_rows == 1 + sum(len(W.flow_pairs(T, c)) for T, c in TABLES) == dataset.rgb_flow.shape[0]
+    assert (
+        lay.n_flow_rows
+        == 1 + sum(len(W.flow_pairs(T, c)) for T, c in TABLES)
+        == dataset.rgb_flow.shape[0]
+    )
     assert W.nbytes(dataset) == sum(x.nbytes for x in dataset)
     with pytest.raises(ValueError, match="rgb: shape"):
         W.make_window_dataset(
-            rgb=np.zeros((3, 90, 160, 3), np.uint8), tactile=np.zeros((4, 180, 40), np.uint8),
-            rgb_flow=np.zeros((4, 90, 160, 2), np.float16), tactile_flow=np.zeros((4, 180, 40, 2), np.float16),
-            length=[4], contact=[0], mass_class=[0], friction_class=[0], stiffness=[1.0],
-            text=np.zeros((1, 257, 2), np.float16), text_mask=np.zeros((1, 257), bool),
+            rgb=np.zeros((3, 90, 160, 3), np.uint8),
+            tactile=np.zeros((4, 180, 40), np.uint8),
+            rgb_flow=np.zeros((4, 90, 160, 2), np.float16),
+            tactile_flow=np.zeros((4, 180, 40, 2), np.float16),
+            length=[4],
+            contact=[0],
+            mass_class=[0],
+            friction_class=[0],
+            stiffness=[1.0],
+            text=np.zeros((1, 257, 2), np.float16),
+            text_mask=np.zeros((1, 257), bool),
         )
     with pytest.raises(ValueError, match="contact index"):
         W.all_windows(([4], [4]), [0], 2)

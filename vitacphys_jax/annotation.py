@@ -20,7 +20,7 @@ from scipy import signal
 
 
 def mean_active_reading(tactile_map_uint8) -> np.ndarray | float:
-    """S: the mean of the active (> 0) taxels of an 8-bit map, divided by 255; 0.0 when none is active.
+    """S: mean of the active (> 0) taxels of an 8-bit map divided by 255; 0.0 when none is active.
 
     Args:
       tactile_map_uint8: `(..., H, W)` uint8 pressure map(s), one fingertip per map.
@@ -66,7 +66,9 @@ def apply_calibration(S, a: float, b: float) -> np.ndarray:
     return a * np.asarray(S, dtype=np.float64) + b
 
 
-def butterworth_zero_phase(x, fs_hz: float, cutoff_hz: float, order: int = 4, axis: int = -1) -> np.ndarray:
+def butterworth_zero_phase(
+    x, fs_hz: float, cutoff_hz: float, order: int = 4, axis: int = -1
+) -> np.ndarray:
     """Low-pass Butterworth of the given order applied forward and backward (no phase lag).
 
     The design order is `order`; running it twice squares the magnitude response, which is the
@@ -121,7 +123,8 @@ def stable_loading_interval(force, lo: float = 0.2, hi: float = 0.8) -> slice:
     stop = start + int(above[0]) if above.size else peak + 1
     if stop - start < 3:
         raise ValueError(
-            f"stable loading interval has {stop - start} samples (< 3) between {lo:.0%} and {hi:.0%} "
+            f"stable loading interval has {stop - start} samples (< 3) "
+            f"between {lo:.0%} and {hi:.0%} "
             "of the peak; sample faster or load more slowly"
         )
     return slice(start, stop)
@@ -182,7 +185,7 @@ def friction_from_angle(theta_rad) -> np.ndarray | float:
 
 
 def trial_stats(values) -> tuple[float, float]:
-    """(mean, sample standard deviation with ddof=1) of repeated trials; needs >= 2 finite values."""
+    """(mean, sample standard deviation, ddof=1) of repeated trials; needs >= 2 finite values."""
     v_N = np.asarray(values, dtype=np.float64).ravel()
     if v_N.size < 2:
         raise ValueError(f"need at least 2 trials for a sample std, got {v_N.size}")

@@ -38,7 +38,9 @@ def kmeans_1d(values, k: int = N_CLASSES) -> np.ndarray:
     if not np.all(np.isfinite(x_N)):
         raise ValueError("k-means values contain NaN or inf")
     if k < 1 or np.unique(x_N).size < k:
-        raise ValueError(f"k-means with k={k} needs at least {k} distinct values, got {np.unique(x_N).size}")
+        raise ValueError(
+            f"k-means with k={k} needs at least {k} distinct values, got {np.unique(x_N).size}"
+        )
     n = x_N.size
     centred_N = x_N - x_N.mean()  # centring keeps the prefix-sum variance formula well conditioned
     s1 = np.concatenate([[0.0], np.cumsum(centred_N)])
@@ -87,7 +89,9 @@ def quantile_edges(values, n_bins: int = N_STIFFNESS_BINS) -> np.ndarray:
     """`(n_bins-1,)` interior edges at the 1/n, ..., (n-1)/n quantiles (linear interpolation)."""
     v_N = np.asarray(values, dtype=np.float64).ravel()
     if n_bins < 2 or v_N.size < 2:
-        raise ValueError(f"{n_bins} quantile bins need n_bins >= 2 and at least 2 values, got {v_N.size}")
+        raise ValueError(
+            f"{n_bins} quantile bins need n_bins >= 2 and at least 2 values, got {v_N.size}"
+        )
     if not np.all(np.isfinite(v_N)):
         raise ValueError("quantile values contain NaN or inf")
     return np.quantile(v_N, np.arange(1, n_bins) / n_bins)
@@ -109,12 +113,17 @@ class Ontology:
             c = getattr(self, f"{name}_centroids")
             b = getattr(self, f"{name}_boundaries")
             if len(c) != N_CLASSES or len(b) != N_CLASSES - 1:
-                raise ValueError(f"{name}: need {N_CLASSES} centroids and {N_CLASSES - 1} boundaries, got {c}, {b}")
+                raise ValueError(
+                    f"{name}: need {N_CLASSES} centroids and {N_CLASSES - 1} boundaries, "
+                    f"got {c}, {b}"
+                )
             if not all(c[i] < b[i] < c[i + 1] for i in range(len(b))):
                 raise ValueError(f"{name}: boundaries {b} must lie strictly between centroids {c}")
         edges = self.stiffness_edges
         if len(edges) != N_STIFFNESS_BINS - 1 or any(a > b for a, b in zip(edges, edges[1:])):
-            raise ValueError(f"stiffness_edges must be {N_STIFFNESS_BINS - 1} non-decreasing values, got {edges}")
+            raise ValueError(
+                f"stiffness_edges must be {N_STIFFNESS_BINS - 1} non-decreasing values, got {edges}"
+            )
         if self.n_objects < 1:
             raise ValueError(f"n_objects={self.n_objects} must be positive")
 
@@ -128,7 +137,10 @@ class Ontology:
         return classify(stiffness_n_per_mm, self.stiffness_edges)
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in dataclasses.fields(self)}
+        return {
+            f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+            for f in dataclasses.fields(self)
+        }
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "Ontology":
@@ -136,7 +148,12 @@ class Ontology:
         missing = names - set(data)
         if missing:
             raise ValueError(f"ontology is missing fields {sorted(missing)}")
-        return cls(**{n: tuple(float(x) for x in data[n]) if n != "n_objects" else int(data[n]) for n in names})
+        return cls(
+            **{
+                n: tuple(float(x) for x in data[n]) if n != "n_objects" else int(data[n])
+                for n in names
+            }
+        )
 
 
 def fit_ontology(mass_g, friction, stiffness_n_per_mm) -> Ontology:

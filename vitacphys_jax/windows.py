@@ -138,7 +138,8 @@ def make_window_dataset(
       rgb `(F, 90, 160, 3)` uint8 and tactile `(F, 180, 40)` uint8: frames c..T-1 of every episode,
       concatenated; rgb_flow `(P, 90, 160, 2)` and tactile_flow `(P, 180, 40, 2)` float16: the zero
       row, then each episode's `flow_pairs` in order; length, contact, mass_class, friction_class
-      `(N,)` int; stiffness `(N,)` float (N/mm); text `(N, 257, D)` float16; text_mask `(N, 257)` bool.
+      `(N,)` int; stiffness `(N,)` float (N/mm); text `(N, 257, D)` float16;
+      text_mask `(N, 257)` bool.
       device: a `jax.Device` or sharding for `jax.device_put` (default device when None).
     """
     length_N, contact_N = _check_tables(length, contact)
@@ -156,12 +157,21 @@ def make_window_dataset(
         "text_mask": ((n, TEXT_LEN), np.bool_),
     }
     given = dict(
-        rgb=rgb, tactile=tactile, rgb_flow=rgb_flow, tactile_flow=tactile_flow, mass_class=mass_class,
-        friction_class=friction_class, stiffness=stiffness, text=text, text_mask=text_mask,
+        rgb=rgb,
+        tactile=tactile,
+        rgb_flow=rgb_flow,
+        tactile_flow=tactile_flow,
+        mass_class=mass_class,
+        friction_class=friction_class,
+        stiffness=stiffness,
+        text=text,
+        text_mask=text_mask,
     )
     for name, (shape, dtype) in expected.items():
         value = given[name]
-        ok_shape = len(value.shape) == len(shape) and all(s is None or s == v for s, v in zip(shape, value.shape))
+        ok_shape = len(value.shape) == len(shape) and all(
+            s is None or s == v for s, v in zip(shape, value.shape)
+        )
         if not ok_shape:
             raise ValueError(f"{name}: shape {tuple(value.shape)}, expected {shape} (None = any)")
         if dtype is not None and np.dtype(value.dtype) != np.dtype(dtype):
@@ -192,7 +202,7 @@ def nbytes(dataset: WindowDataset) -> int:
     return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in dataset))
 
 
-# ----------------------------------------------------------------------------------- gather (device)
+# ------------------------------------------------------------------------------ gather (device)
 
 
 def sampled_frames(contact, t):
@@ -225,16 +235,22 @@ def gather(dataset: WindowDataset, episode, t, weight=None) -> dict:
         return jnp.take(x, idx, axis=0, mode="clip")
 
     c_B = take(dataset.contact, episode_B)
-    frame_BJ = take(dataset.frame_offset, episode_B)[:, None] + sampled_frames(c_B, t_B) - c_B[:, None]
+    frame_BJ = (
+        take(dataset.frame_offset, episode_B)[:, None] + sampled_frames(c_B, t_B) - c_B[:, None]
+    )
     # Flow j joins max(a, c) and max(a + 2, c) with a = t - 28 + 2j: pair (a, a+2) when a >= c,
     # (c, c+1) when a = c - 1, and identical frames (the zero row) when a <= c - 2.
-    a_BK = t_B[:, None] - (QUEUE_LEN - STRIDE) + STRIDE * jnp.arange(N_FLOWS, dtype=jnp.int32)[None, :]
+    a_BK = (
+        t_B[:, None] - (QUEUE_LEN - STRIDE) + STRIDE * jnp.arange(N_FLOWS, dtype=jnp.int32)[None, :]
+    )
     c_B1 = c_B[:, None]
     flow_offset_B1 = take(dataset.flow_offset, episode_B)[:, None]
     flow_BK = jnp.where(
         a_BK >= c_B1,
         flow_offset_B1 + a_BK - c_B1,
-        jnp.where(a_BK == c_B1 - 1, flow_offset_B1 + take(dataset.n_stride_pairs, episode_B)[:, None], 0),
+        jnp.where(
+            a_BK == c_B1 - 1, flow_offset_B1 + take(dataset.n_stride_pairs, episode_B)[:, None], 0
+        ),
     )
     if weight is None:
         weight_B = jnp.ones(episode_B.shape, jnp.float32)
@@ -256,12 +272,14 @@ def gather(dataset: WindowDataset, episode, t, weight=None) -> dict:
     }
 
 
-# ----------------------------------------------------------------------------------- enumeration (host)
+# -------------------------------------------------------------------------- enumeration (host)
 
 
 def _host_tables(dataset_or_tables) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(dataset_or_tables, WindowDataset):
-        return _check_tables(np.asarray(dataset_or_tables.length), np.asarray(dataset_or_tables.contact))
+        return _check_tables(
+            np.asarray(dataset_or_tables.length), np.asarray(dataset_or_tables.contact)
+        )
     length, contact = dataset_or_tables
     return _check_tables(length, contact)
 
@@ -296,11 +314,18 @@ def all_windows(dataset_or_tables, episodes, batch_size: int) -> dict[str, np.nd
     weight_M = 1.0 / np.repeat(counts_E, counts_E).astype(np.float64)
     pad = (-episode_M.size) % batch_size
     if episode_M.size == 0:
-        return {k: np.zeros(0, d) for k, d in (("episode", np.int32), ("t", np.int32), ("weight", np.float32))}
+        return {
+            k: np.zeros(0, d)
+            for k, d in (("episode", np.int32), ("t", np.int32), ("weight", np.float32))
+        }
     episode_M = np.concatenate([episode_M, np.full(pad, episode_M[0])])
     t_M = np.concatenate([t_M, np.full(pad, t_M[0])])
     weight_M = np.concatenate([weight_M, np.zeros(pad)])
-    return {"episode": episode_M.astype(np.int32), "t": t_M.astype(np.int32), "weight": weight_M.astype(np.float32)}
+    return {
+        "episode": episode_M.astype(np.int32),
+        "t": t_M.astype(np.int32),
+        "weight": weight_M.astype(np.float32),
+    }
 
 
 def sample_windows(
@@ -337,7 +362,9 @@ def sample_windows(
     }
 
 
-def as_batches(windows: dict[str, np.ndarray], batch_size: int, drop_remainder: bool = True) -> dict[str, np.ndarray]:
+def as_batches(
+    windows: dict[str, np.ndarray], batch_size: int, drop_remainder: bool = True
+) -> dict[str, np.ndarray]:
     """Reshape `(M,)` window arrays to `(M // batch_size, batch_size)` (a scan-ready epoch).
 
     With drop_remainder the last partial batch is dropped; otherwise M must be a multiple of
