@@ -188,3 +188,17 @@ def make_describer(name: str, **kwargs) -> Describer:
 
         return OpenAICompatibleDescriber.from_env(**kwargs)
     raise ValueError(f"unknown describer {name!r}; expected 'scene' or 'vlm'")
+
+
+def __getattr__(name: str):
+    # `from data_pipeline.describers import SceneDescriber` works too; resolved lazily because the
+    # two describer modules import PreContactView from here.
+    if name == "SceneDescriber":
+        from data_pipeline.scene_describer import SceneDescriber
+
+        return SceneDescriber
+    if name in ("OpenAICompatibleDescriber", "VLMConfig", "VLMEndpointError"):
+        from data_pipeline import vlm_describer
+
+        return getattr(vlm_describer, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -31,6 +31,7 @@ import pathlib
 import sys
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
 
 import numpy as np
 from tqdm import tqdm
@@ -109,28 +110,53 @@ def ensure_descriptions(
     episode_ids: Sequence[str],
     describer: str | Describer = "scene",
     *,
+    workers: int = 1,
     progress: bool = True,
 ) -> dict[str, str]:
-    """Descriptions of ``episode_ids``, describing (and caching) the missing ones."""
+    """Descriptions of ``episode_ids``, describing (and caching) the missing ones.
+
+    ``workers`` > 1 describes that many episodes concurrently (threads): worth it for a remote
+    VLM, where each call waits seconds on the network. Records are appended as they arrive.
+    """
+    if workers < 1:
+        raise ValueError(f"workers={workers} must be >= 1")
     d = _resolve(describer)
     path = descriptions_path(dataset_dir, d.name)
     texts, torn = read_descriptions(path)
     if torn:
         _rewrite_descriptions(path, d.name, texts)
     missing = list(dict.fromkeys(e for e in episode_ids if e not in texts))
-    if missing:
-        objects = objects_by_id(dataset_dir)
-        path.parent.mkdir(parents=True, exist_ok=True)
+    if not missing:
+        return {e: texts[e] for e in episode_ids}
+    objects = objects_by_id(dataset_dir)
+
+    def describe(episode_id: str) -> str:
+        text = d.describe(read_precontact_view(dataset_dir, episode_id, objects))
+        if not isinstance(text, str) or not text.strip():
+            raise ValueError(f"describer {d.name!r} gave no text for episode {episode_id}")
+        return text
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pool = ThreadPoolExecutor(workers) if workers > 1 else None
+    try:
+        if pool is None:
+            results = ((e, describe(e)) for e in missing)
+        else:
+            futures = {pool.submit(describe, e): e for e in missing}
+            results = ((futures[f], f.result()) for f in as_completed(futures))
         with open(path, "a", encoding="utf-8") as f:
-            for episode_id in tqdm(missing, desc=f"describe ({d.name})", disable=not progress):
-                text = d.describe(read_precontact_view(dataset_dir, episode_id, objects))
-                if not isinstance(text, str) or not text.strip():
-                    raise ValueError(f"describer {d.name!r} gave no text for episode {episode_id}")
+            bar = tqdm(
+                results, total=len(missing), desc=f"describe ({d.name})", disable=not progress
+            )
+            for episode_id, text in bar:
                 record = {"episode_id": episode_id, "describer": d.name, "text": text}
                 f.write(json.dumps(record, ensure_ascii=False) + "\n")
                 f.flush()
                 os.fsync(f.fileno())
                 texts[episode_id] = text
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
     return {e: texts[e] for e in episode_ids}
 
 
@@ -212,17 +238,20 @@ def _ensure(
     episode_ids,
     describer,
     encoder_dir,
+    *,
     batch_size,
     length_buckets,
+    workers,
     progress,
     save_every_s,
 ):
+    # Imported here: jax loads only when features are needed (and tests can swap encode_texts).
     from vitacphys_jax.text.encoder import encode_texts, load_text_encoder
 
     t0 = time.perf_counter()
     d = _resolve(describer)
     before, _ = read_descriptions(descriptions_path(dataset_dir, d.name))
-    texts = ensure_descriptions(dataset_dir, episode_ids, d, progress=progress)
+    texts = ensure_descriptions(dataset_dir, episode_ids, d, workers=workers, progress=progress)
     fingerprint = encoder_fingerprint(encoder_dir)
     folder = text_cache_dir(dataset_dir) / f"{d.name}-{fingerprint['encoder']}"
     cached = _load_features(folder, fingerprint)
@@ -292,6 +321,7 @@ def ensure_text_features(
     batch_size: int = 32,
     *,
     length_buckets: Sequence[int] | None = None,
+    workers: int = 1,
     progress: bool = True,
     save_every_s: float = 60.0,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -305,6 +335,9 @@ def ensure_text_features(
       encoder_dir: a sentence-transformers folder; None is the bundled all-MiniLM-L6-v2 (D = 384).
       batch_size: texts per encoder forward pass.
       length_buckets: optional padded lengths for the encoder (see `encode_texts`).
+      workers: concurrent describer calls (see `ensure_descriptions`).
+      progress: show progress bars.
+      save_every_s: write partial features at most this often while encoding.
 
     Returns:
       features (N, 257, D) float16 and mask (N, 257) bool.
@@ -314,10 +347,11 @@ def ensure_text_features(
         list(episode_ids),
         describer,
         encoder_dir,
-        batch_size,
-        length_buckets,
-        progress,
-        save_every_s,
+        batch_size=batch_size,
+        length_buckets=length_buckets,
+        workers=workers,
+        progress=progress,
+        save_every_s=save_every_s,
     )
     return feats, masks
 
@@ -341,6 +375,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=None,
         help="comma-separated padded lengths, e.g. 64,128,256 (default: 256 only)",
     )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="concurrent describer calls (useful for --describer vlm)",
+    )
     parser.add_argument("--episodes", nargs="*", default=None, help="episode ids (default: all)")
     args = parser.parse_args(argv)
     episode_ids = args.episodes or fmt.list_episode_ids(args.dataset_dir)
@@ -352,10 +392,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         episode_ids,
         args.describer,
         args.encoder,
-        args.batch_size,
-        buckets,
-        True,
-        60.0,
+        batch_size=args.batch_size,
+        length_buckets=buckets,
+        workers=args.workers,
+        progress=True,
+        save_every_s=60.0,
     )
     from rich.console import Console
     from rich.table import Table

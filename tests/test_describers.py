@@ -416,6 +416,15 @@ def test_unreachable_endpoint_error_names_it(dataset):
     assert sleeps == [1.0, 2.0]
 
 
+def test_describers_module_exposes_both_describers():
+    from data_pipeline import describers
+
+    assert describers.OpenAICompatibleDescriber is OpenAICompatibleDescriber
+    assert describers.SceneDescriber is SceneDescriber
+    with pytest.raises(AttributeError):
+        describers.NoSuchDescriber  # noqa: B018
+
+
 def test_config_from_environment():
     env = {
         "VITACPHYS_VLM_BASE_URL": "http://localhost:8000/v1",

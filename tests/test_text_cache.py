@@ -11,6 +11,7 @@ from test_describers import make_dataset
 import vitacphys_jax.text.encoder as encoder_module
 from data_pipeline import dataset_format as fmt
 from data_pipeline import text_cache
+from data_pipeline.describers import read_precontact_view
 from data_pipeline.scene_describer import SceneDescriber
 from vitacphys_jax.text import encode_texts, load_text_encoder
 
@@ -105,6 +106,18 @@ def test_descriptions_resume_after_interruption_and_torn_line(root, encode_calls
     third = CountingDescriber()
     _ensure(root, ids, third)
     assert third.calls == []
+
+
+def test_concurrent_describing_records_every_episode_once(root):
+    ids = fmt.list_episode_ids(root)
+    d = CountingDescriber()
+    texts = text_cache.ensure_descriptions(root, ids, d, workers=3, progress=False)
+    assert sorted(d.calls) == ids and list(texts) == ids
+    lines = text_cache.descriptions_path(root, "count").read_text().splitlines()
+    assert sorted(json.loads(line)["episode_id"] for line in lines) == ids
+    assert texts == {e: SceneDescriber().describe(read_precontact_view(root, e)) for e in ids}
+    with pytest.raises(ValueError, match="workers"):
+        text_cache.ensure_descriptions(root, ids, d, workers=0)
 
 
 def test_corrupt_description_file_is_refused_naming_the_line(root):
