@@ -64,7 +64,8 @@ def main() -> None:
     )
     parser.add_argument("--processes", type=int, default=os.cpu_count())
     args = parser.parse_args()
-    objects = max(1, round(args.episodes / 2))  # one vertical and one shaking trial per object
+    # one vertical and one shaking trial per object; the ontology needs three objects
+    objects = max(3, round(args.episodes / 2))
     config = dataclasses.replace(
         PRESETS["small"],
         n_categories=1,

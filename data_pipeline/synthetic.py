@@ -57,6 +57,8 @@ class SyntheticConfig:
             raise ValueError(f"objects_per_category={self.objects_per_category} must be >= 1")
         if not 0 <= self.n_ood_pairs <= self.n_categories:
             raise ValueError(f"n_ood_pairs={self.n_ood_pairs} must lie in [0, n_categories]")
+        if self.n_objects < 3:
+            raise ValueError(f"{self.n_objects} objects: the 3-class ontology needs at least 3")
         if self.trials_per_protocol < 1:
             raise ValueError(f"trials_per_protocol={self.trials_per_protocol} must be >= 1")
         if not 0 <= self.contact_min <= self.contact_max < self.n_frames:
