@@ -1,0 +1,61 @@
+"""Orbax checkpoints of the (seed-stacked) train state, one per epoch, and resume from the latest.
+
+Each checkpoint is an orbax step named by the epoch just finished, holding the state pytree and a
+small JSON metadata dict (e.g. the data-order seed, the metrics so far). Restoring needs a template
+state of the same structure (e.g. a freshly initialised one): arrays come back with the template's
+shapes, dtypes and shardings, so a sharded run restores sharded. Saving is synchronous by default,
+because the train step donates the state's buffers right after.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import orbax.checkpoint as ocp
+
+
+def checkpoint_manager(
+    directory: str | os.PathLike, *, max_to_keep: int | None = 2, async_save: bool = False
+) -> ocp.CheckpointManager:
+    """An orbax CheckpointManager on `directory` (created if absent), keeping the last few."""
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=max_to_keep, create=True, enable_async_checkpointing=async_save
+    )
+    return ocp.CheckpointManager(os.path.abspath(os.fspath(directory)), options=options)
+
+
+def save_checkpoint(
+    manager: ocp.CheckpointManager, epoch: int, state: Any, metadata: dict | None = None
+) -> None:
+    """Save `state` (and JSON-serialisable `metadata`) as checkpoint `epoch`; waits for the write."""
+    args = ocp.args.Composite(
+        state=ocp.args.StandardSave(state), metadata=ocp.args.JsonSave(dict(metadata or {}))
+    )
+    manager.save(int(epoch), args=args, force=True)
+    manager.wait_until_finished()
+
+
+def latest_epoch(manager: ocp.CheckpointManager) -> int | None:
+    """The epoch of the newest checkpoint, or None if there is none."""
+    return manager.latest_step()
+
+
+def restore_checkpoint(
+    manager: ocp.CheckpointManager, template: Any, epoch: int | None = None
+) -> tuple[Any, int, dict] | None:
+    """(state, epoch, metadata) of checkpoint `epoch` (default: the latest), or None if none exist.
+
+    `template` is a state of the saved structure; its arrays fix shapes, dtypes and shardings.
+    """
+    if epoch is None:
+        epoch = manager.latest_step()
+        if epoch is None:
+            return None
+    restored = manager.restore(
+        int(epoch),
+        args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(template), metadata=ocp.args.JsonRestore()
+        ),
+    )
+    return restored["state"], int(epoch), dict(restored["metadata"] or {})

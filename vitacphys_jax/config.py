@@ -1,0 +1,287 @@
+"""Model and training configurations, validated, with named presets.
+
+`ModelConfig` fixes the predictor's sizes, head type, ablation and compute precision;
+`TrainConfig` fixes the optimiser, task weighting and epoch budget. Presets:
+
+- `paper`: the sizes of the paper's Method section and Implementation Details (ResNet-18
+  [2, 2, 2, 2] basic blocks, 64-128-256-512 channels, 512-d projections and GRUs, 1024-d pooled
+  visual-tactile vector, 257 x D text tokens projected to 256). D defaults to 768 (the paper's BERT);
+  our default MiniLM text cache gives D = 384: pass `text_dim=384`.
+- `cpu`: every component of `paper`, narrower, on inputs average-pooled by 2 inside the model, so
+  that three seeds train in minutes on 2 CPU cores.
+- `tiny`: for tests (seconds to compile and run).
+
+Use `model_preset(name, **overrides)` / `train_preset(name, **overrides)`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+ABLATIONS = (
+    "none",
+    "no_tactile_content",
+    "no_visual_content",
+    "no_visual_flow",
+    "no_tactile_flow",
+    "no_flow",
+    "text_only",
+    "no_text",
+)
+HEADS = ("ordinal", "ce")
+COMPUTE_DTYPES = ("float32", "bfloat16")
+TASK_WEIGHTINGS = ("gradnorm", "manual", "dwa")
+LR_SCHEDULES = ("constant", "cosine")
+
+# Streams removed by each ablation; a removed stream is never built, so its parameters do not exist.
+_REMOVED_STREAMS = {
+    "none": (),
+    "no_tactile_content": ("tactile_content",),
+    "no_visual_content": ("visual_content",),
+    "no_visual_flow": ("visual_motion",),
+    "no_tactile_flow": ("tactile_motion",),
+    "no_flow": ("visual_motion", "tactile_motion"),
+    "text_only": ("visual_content", "visual_motion", "tactile_content", "tactile_motion"),
+    "no_text": (),
+}
+ALL_STREAMS = ("visual_content", "visual_motion", "tactile_content", "tactile_motion")
+
+
+def _positive_int(name: str, value: Any) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+
+
+def _positive_float(name: str, value: Any) -> None:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0:
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+
+
+def _choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """Sizes and switches of the ViTacPhys predictor.
+
+    Attributes:
+      resnet_widths: channels of the four ResNet stages (the stem has `resnet_widths[0]`).
+      resnet_blocks: basic blocks per stage ([2, 2, 2, 2] is ResNet-18).
+      stream_dim: width of each stream's projection after its ResNet.
+      model_dim: width of the per-modality projection and GRU (F_v, F_t are (B, 14, model_dim));
+        the pooled visual-tactile vector F_vt has 2 * model_dim.
+      num_heads: heads of the visual-tactile cross-attention.
+      text_dim: D, the width of the frozen text features (768 in the paper, 384 for MiniLM).
+      text_proj_dim: width of the learned text projection (256 in the paper); also the width of
+        the text cross-attention output and of the gate.
+      text_heads: heads of the gated text cross-attention.
+      head_hidden: hidden width of each task head's two-layer MLP (0: a single linear layer).
+      head: "ordinal" (one score and two cutpoints per class task) or "ce" (three logits).
+      ordinal_scale: the fixed sigmoid scale alpha of the ordinal probabilities (15 in the paper).
+      ablation: one of ABLATIONS (the rows of the paper's Table III).
+      input_downscale: integer factor of an average pooling applied to frames and flows inside the
+        model (flows are also divided by it, since they are in pixels); must divide 90, 160, 180, 40.
+      compute_dtype: "float32" or "bfloat16" for convolutions and matmuls (parameters stay float32).
+      dropout_rate: dropout on F_fused before the heads (the paper does not mention dropout).
+    """
+
+    resnet_widths: tuple[int, ...] = (64, 128, 256, 512)
+    resnet_blocks: tuple[int, ...] = (2, 2, 2, 2)
+    stream_dim: int = 512
+    model_dim: int = 512
+    num_heads: int = 8
+    text_dim: int = 768
+    text_proj_dim: int = 256
+    text_heads: int = 8
+    head_hidden: int = 256
+    head: str = "ordinal"
+    ordinal_scale: float = 15.0
+    ablation: str = "none"
+    input_downscale: int = 1
+    compute_dtype: str = "float32"
+    dropout_rate: float = 0.0
+
+    def __post_init__(self):
+        if not isinstance(self.resnet_widths, tuple) or not self.resnet_widths:
+            raise ValueError(f"resnet_widths must be a non-empty tuple, got {self.resnet_widths!r}")
+        if not isinstance(self.resnet_blocks, tuple) or len(self.resnet_blocks) != len(
+            self.resnet_widths
+        ):
+            raise ValueError(
+                f"resnet_blocks must be a tuple as long as resnet_widths "
+                f"({len(self.resnet_widths)}), got {self.resnet_blocks!r}"
+            )
+        for i, w in enumerate(self.resnet_widths):
+            _positive_int(f"resnet_widths[{i}]", w)
+        for i, b in enumerate(self.resnet_blocks):
+            _positive_int(f"resnet_blocks[{i}]", b)
+        for name in ("stream_dim", "model_dim", "num_heads", "text_dim", "text_proj_dim",
+                     "text_heads", "input_downscale"):
+            _positive_int(name, getattr(self, name))
+        if not isinstance(self.head_hidden, int) or self.head_hidden < 0:
+            raise ValueError(f"head_hidden must be an int >= 0, got {self.head_hidden!r}")
+        if self.model_dim % self.num_heads:
+            raise ValueError(
+                f"model_dim={self.model_dim} must be divisible by num_heads={self.num_heads}"
+            )
+        if self.text_proj_dim % self.text_heads:
+            raise ValueError(
+                f"text_proj_dim={self.text_proj_dim} must be divisible by "
+                f"text_heads={self.text_heads}"
+            )
+        for size in (90, 160, 180, 40):
+            if size % self.input_downscale:
+                raise ValueError(
+                    f"input_downscale={self.input_downscale} must divide the frame sizes "
+                    f"90, 160 (visual) and 180, 40 (tactile)"
+                )
+        _choice("head", self.head, HEADS)
+        _choice("ablation", self.ablation, ABLATIONS)
+        _choice("compute_dtype", self.compute_dtype, COMPUTE_DTYPES)
+        _positive_float("ordinal_scale", self.ordinal_scale)
+        if not 0.0 <= self.dropout_rate < 1.0:
+            raise ValueError(f"dropout_rate must be in [0, 1), got {self.dropout_rate!r}")
+
+    @property
+    def streams(self) -> tuple[str, ...]:
+        """The streams this configuration builds, a subset of ALL_STREAMS."""
+        removed = _REMOVED_STREAMS[self.ablation]
+        return tuple(s for s in ALL_STREAMS if s not in removed)
+
+    @property
+    def uses_text(self) -> bool:
+        return self.ablation != "no_text"
+
+    @property
+    def uses_visual_tactile(self) -> bool:
+        return self.ablation != "text_only"
+
+    @property
+    def fused_dim(self) -> int:
+        """Width of F_fused, the input of the three heads."""
+        vt = 2 * self.model_dim if self.uses_visual_tactile else 0
+        return vt + (self.text_proj_dim if self.uses_text else 0)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation of the predictor.
+
+    Attributes:
+      learning_rate: AdamW learning rate (peak value with the cosine schedule).
+      weight_decay: AdamW decoupled weight decay, applied to kernels only (not to biases, norms,
+        cutpoints).
+      batch_size: windows per step and seed.
+      epochs: passes over the training windows.
+      lr_schedule: "constant" or "cosine" (decay to 0 over `epochs` epochs).
+      grad_clip_norm: global-norm clipping of the parameter gradient, or None.
+      task_weighting: "gradnorm" (Chen et al. 2018), "manual" (fixed weights) or "dwa" (Liu et
+        al. 2019).
+      gradnorm_alpha: GradNorm's asymmetry alpha (1.5 in the paper).
+      gradnorm_lr: learning rate of GradNorm's own Adam on the task weights (5e-4 in the paper).
+      dwa_temperature: DWA's temperature (2 in Liu et al.).
+      manual_weights: the fixed weights of "manual", in task order (mass, stiffness, friction).
+      num_seeds: independent runs trained together (split and initialisation both reseeded).
+      windows_per_episode: windows sampled per training episode and epoch (None: all of them).
+    """
+
+    learning_rate: float = 5e-5
+    weight_decay: float = 1e-4
+    batch_size: int = 32
+    epochs: int = 30
+    lr_schedule: str = "constant"
+    grad_clip_norm: float | None = None
+    task_weighting: str = "gradnorm"
+    gradnorm_alpha: float = 1.5
+    gradnorm_lr: float = 5e-4
+    dwa_temperature: float = 2.0
+    manual_weights: tuple[float, ...] = (1.0, 1.0, 1.0)
+    num_seeds: int = 3
+    windows_per_episode: int | None = None
+
+    def __post_init__(self):
+        _positive_float("learning_rate", self.learning_rate)
+        _positive_float("gradnorm_lr", self.gradnorm_lr)
+        _positive_float("dwa_temperature", self.dwa_temperature)
+        if not isinstance(self.weight_decay, (int, float)) or self.weight_decay < 0:
+            raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay!r}")
+        if not isinstance(self.gradnorm_alpha, (int, float)) or self.gradnorm_alpha < 0:
+            raise ValueError(f"gradnorm_alpha must be >= 0, got {self.gradnorm_alpha!r}")
+        for name in ("batch_size", "epochs", "num_seeds"):
+            _positive_int(name, getattr(self, name))
+        if self.windows_per_episode is not None:
+            _positive_int("windows_per_episode", self.windows_per_episode)
+        if self.grad_clip_norm is not None:
+            _positive_float("grad_clip_norm", self.grad_clip_norm)
+        _choice("lr_schedule", self.lr_schedule, LR_SCHEDULES)
+        _choice("task_weighting", self.task_weighting, TASK_WEIGHTINGS)
+        if len(self.manual_weights) != 3 or any(w < 0 for w in self.manual_weights):
+            raise ValueError(
+                f"manual_weights must be three non-negative numbers (mass, stiffness, friction), "
+                f"got {self.manual_weights!r}"
+            )
+
+
+MODEL_PRESETS: dict[str, ModelConfig] = {
+    "paper": ModelConfig(),
+    # Measured on 2 CPU cores (BENCHMARKS.md, "Predictor core"): a quarter of the paper's widths on
+    # half-resolution inputs keeps every component and trains three seeds in minutes.
+    "cpu": ModelConfig(
+        resnet_widths=(16, 32, 64, 128),
+        resnet_blocks=(2, 2, 2, 2),
+        stream_dim=64,
+        model_dim=64,
+        num_heads=4,
+        text_dim=384,
+        text_proj_dim=64,
+        text_heads=4,
+        head_hidden=64,
+        input_downscale=2,
+    ),
+    # Two ResNet stages of one block: XLA's compile time grows with the number of layers, and the
+    # tests compile every component.
+    "tiny": ModelConfig(
+        resnet_widths=(4, 8),
+        resnet_blocks=(1, 1),
+        stream_dim=8,
+        model_dim=8,
+        num_heads=2,
+        text_dim=12,
+        text_proj_dim=8,
+        text_heads=2,
+        head_hidden=8,
+        input_downscale=5,
+    ),
+}
+
+TRAIN_PRESETS: dict[str, TrainConfig] = {
+    "paper": TrainConfig(),
+    # A few hundred steps instead of the paper's tens of thousands: at lr 5e-5 the small model
+    # would barely leave its initialisation, so the CPU run uses a larger AdamW lr with a cosine
+    # decay, and GradNorm's lr is raised by the same logic (its weights move about lr per step).
+    "cpu": TrainConfig(
+        learning_rate=1e-3,
+        lr_schedule="cosine",
+        epochs=6,
+        gradnorm_lr=5e-3,
+        windows_per_episode=4,
+    ),
+    "tiny": TrainConfig(learning_rate=1e-3, batch_size=4, epochs=2, gradnorm_lr=1e-2),
+}
+
+
+def model_preset(name: str, **overrides: Any) -> ModelConfig:
+    """The named ModelConfig preset ("paper", "cpu", "tiny") with fields replaced by `overrides`."""
+    if name not in MODEL_PRESETS:
+        raise ValueError(f"unknown model preset {name!r}; expected one of {tuple(MODEL_PRESETS)}")
+    return dataclasses.replace(MODEL_PRESETS[name], **overrides)
+
+
+def train_preset(name: str, **overrides: Any) -> TrainConfig:
+    """The named TrainConfig preset ("paper", "cpu", "tiny") with fields replaced by `overrides`."""
+    if name not in TRAIN_PRESETS:
+        raise ValueError(f"unknown train preset {name!r}; expected one of {tuple(TRAIN_PRESETS)}")
+    return dataclasses.replace(TRAIN_PRESETS[name], **overrides)

@@ -1,0 +1,153 @@
+"""Visual-tactile encoders (paper: "Visual-Tactile Encoders").
+
+Per modality, a content stream encodes sampled frames and a motion stream encodes flow fields; each
+is a ResNet (basic blocks, NHWC) followed by a projection. Content and motion features are
+concatenated, projected to `model_dim` and run through a GRU that returns every hidden state:
+F (B, 14, model_dim). The time axis is folded into the batch for the ResNets, so each stream is one
+batched convolution stack and the only loop over time is the GRU's scan.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+class BasicBlock(nn.Module):
+    """ResNet basic block: two 3x3 convolutions with batch norm and an identity (or 1x1) shortcut."""
+
+    features: int
+    strides: int = 1
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_NxHxWxC: jax.Array, train: bool) -> jax.Array:
+        conv = functools.partial(nn.Conv, use_bias=False, dtype=self.dtype)
+        norm = functools.partial(
+            nn.BatchNorm, use_running_average=not train, momentum=0.9, epsilon=1e-5, dtype=self.dtype
+        )
+        y = conv(self.features, (3, 3), (self.strides, self.strides), padding=((1, 1), (1, 1)))(
+            x_NxHxWxC
+        )
+        y = nn.relu(norm()(y))
+        y = conv(self.features, (3, 3), padding=((1, 1), (1, 1)))(y)
+        # Zero-initialised last scale: every block starts as the identity (Goyal et al. 2017),
+        # which keeps the deep stacks trainable at the paper's small learning rate.
+        y = norm(scale_init=nn.initializers.zeros)(y)
+        shortcut = x_NxHxWxC
+        if shortcut.shape != y.shape:
+            shortcut = conv(self.features, (1, 1), (self.strides, self.strides), name="shortcut")(
+                shortcut
+            )
+            shortcut = norm(name="shortcut_norm")(shortcut)
+        return nn.relu(shortcut + y)
+
+
+class ResNet(nn.Module):
+    """ResNet of basic blocks on (N, H, W, C) images -> (N, widths[-1]) pooled features.
+
+    widths (64, 128, 256, 512) with blocks (2, 2, 2, 2) is ResNet-18: a 7x7 stride-2 stem, a 3x3
+    stride-2 max pool, four stages (stride 2 from the second on), global average pooling.
+    """
+
+    widths: tuple[int, ...]
+    blocks: tuple[int, ...]
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_NxHxWxC: jax.Array, train: bool) -> jax.Array:
+        x = nn.Conv(
+            self.widths[0], (7, 7), (2, 2), padding=((3, 3), (3, 3)), use_bias=False,
+            dtype=self.dtype, name="stem",
+        )(x_NxHxWxC.astype(self.dtype))
+        x = nn.BatchNorm(
+            use_running_average=not train, momentum=0.9, epsilon=1e-5, dtype=self.dtype,
+            name="stem_norm",
+        )(x)
+        x = nn.max_pool(nn.relu(x), (3, 3), (2, 2), padding=((1, 1), (1, 1)))
+        for stage, (width, num_blocks) in enumerate(zip(self.widths, self.blocks)):
+            for block in range(num_blocks):
+                strides = 2 if stage > 0 and block == 0 else 1
+                x = BasicBlock(width, strides, self.dtype, name=f"stage{stage}_block{block}")(x, train)
+        return jnp.mean(x.astype(jnp.float32), axis=(1, 2))
+
+
+def downscale(x_NxTxHxWxC: jax.Array, factor: int) -> jax.Array:
+    """Average-pool the two spatial axes of (N, T, H, W, C) by an integer factor (no overlap)."""
+    if factor == 1:
+        return x_NxTxHxWxC
+    n, t, h, w, c = x_NxTxHxWxC.shape
+    if h % factor or w % factor:
+        raise ValueError(f"frames of size {h}x{w} are not divisible by input_downscale={factor}")
+    x = x_NxTxHxWxC.reshape(n, t, h // factor, factor, w // factor, factor, c)
+    return jnp.mean(x, axis=(3, 5))
+
+
+class Stream(nn.Module):
+    """One stream: a ResNet on every time step, then a projection. (B, T, H, W, C) -> (B, T, out_dim)."""
+
+    widths: tuple[int, ...]
+    blocks: tuple[int, ...]
+    out_dim: int
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_BxTxHxWxC: jax.Array, train: bool) -> jax.Array:
+        b, t = x_BxTxHxWxC.shape[:2]
+        x_NxHxWxC = x_BxTxHxWxC.reshape(b * t, *x_BxTxHxWxC.shape[2:])
+        feat_NxC = ResNet(self.widths, self.blocks, self.dtype, name="resnet")(x_NxHxWxC, train)
+        feat_BxTxC = feat_NxC.reshape(b, t, -1)
+        return nn.relu(nn.Dense(self.out_dim, dtype=self.dtype, name="proj")(feat_BxTxC))
+
+
+class ModalityEncoder(nn.Module):
+    """Content and/or motion stream of one modality, joint projection and GRU.
+
+    Inputs: frames (B, 15, H, W, C) uint8 and flow (B, 14, H, W, 2) in pixels per frame pair; either
+    may be None when its stream is removed (and must be None exactly then). The first frame's
+    content is never encoded: content and motion align on the 14 later steps.
+    Returns F (B, 14, model_dim) float32, the GRU's hidden state at every step.
+    """
+
+    use_content: bool
+    use_motion: bool
+    widths: tuple[int, ...]
+    blocks: tuple[int, ...]
+    stream_dim: int
+    model_dim: int
+    downscale: int = 1
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, frames: jax.Array | None, flow: jax.Array | None, train: bool) -> jax.Array:
+        if not (self.use_content or self.use_motion):
+            raise ValueError("a modality encoder needs at least one of its two streams")
+        parts = []
+        if self.use_content:
+            # Dropped before the ResNet, not after: identical result, a fifteenth less work.
+            content = frames[:, 1:].astype(jnp.float32) / 255.0
+            content = downscale(content, self.downscale).astype(self.dtype)
+            parts.append(
+                Stream(self.widths, self.blocks, self.stream_dim, self.dtype, name="content")(
+                    content, train
+                )
+            )
+        if self.use_motion:
+            # Flow is in pixels of the full-size frame; pooling shrinks pixels by the same factor.
+            motion = downscale(flow.astype(jnp.float32), self.downscale) / self.downscale
+            parts.append(
+                Stream(self.widths, self.blocks, self.stream_dim, self.dtype, name="motion")(
+                    motion.astype(self.dtype), train
+                )
+            )
+        z_BxTxD = nn.Dense(self.model_dim, dtype=self.dtype, name="proj")(
+            jnp.concatenate(parts, axis=-1)
+        )
+        gru = nn.RNN(
+            nn.GRUCell(self.model_dim, dtype=self.dtype, param_dtype=jnp.float32, name="gru")
+        )
+        return gru(z_BxTxD).astype(jnp.float32)

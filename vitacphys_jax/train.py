@@ -1,0 +1,347 @@
+"""Train state, pure train and eval steps, and their jitted, donated, seed-vmapped forms.
+
+Single seed (pure, unjitted): `build_train_step(model_cfg, train_cfg)` gives
+`train_step(state, batch) -> (state, metrics)`; `build_eval_step(model_cfg)` gives
+`eval_step(state, batch) -> predictions`. Several seeds: every state and batch leaf gains a leading
+(S,) axis; `make_train_step` / `make_eval_step` return one jitted function that vmaps the step over
+seeds, donates the state, shards seeds over devices (vitacphys_jax.sharding) and optionally fuses a
+window gather `gather(dataset, episode_B, t_B) -> batch` and a `lax.scan` over K steps.
+
+The step's gradient: the forward is split into the predictor's `trunk` and `top`
+(vitacphys_jax.predictor). One `jax.vjp` of each gives a backward pass through the trunk, once, and
+through the small top, once per task (GradNorm needs the per-task gradients of the unweighted
+losses at the last shared layer, which lies in the top). The parameters get the gradient of
+sum_i w_i L_i with the task weights held constant. Keys per step: fold_in(state.key, state.step),
+so a resumed run replays the same keys.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import traverse_util
+
+from vitacphys_jax import ordinal
+from vitacphys_jax.batch_spec import batch_spec
+from vitacphys_jax.config import ModelConfig, TrainConfig
+from vitacphys_jax.losses import TASKS, task_losses
+from vitacphys_jax.normalization import StiffnessNormalizer, denormalize
+from vitacphys_jax.predictor import SHARED_PARAM_PATHS, TOP_PARAM_PATHS, ViTacPhys
+from vitacphys_jax.sharding import replicated_sharding, seed_mesh, seed_sharding
+from vitacphys_jax.task_weighting import make_weighting
+
+Gather = Callable[[Any, jax.Array, jax.Array], Mapping[str, jax.Array]]
+
+
+@flax.struct.dataclass
+class TrainState:
+    """Everything one seed's training carries; a pytree (leaves gain (S,) with several seeds)."""
+
+    params: Any
+    batch_stats: Any
+    opt_state: Any
+    weighting: Any  # task-weighting state (its `.weights` are this step's task weights)
+    step: jax.Array  # () int32
+    key: jax.Array  # () typed PRNG key
+    normalizer: StiffnessNormalizer
+
+
+def _select(tree: Any, paths: tuple[tuple[str, ...], ...], keep: bool) -> dict:
+    flat = traverse_util.flatten_dict(tree)
+    picked = {
+        k: v for k, v in flat.items() if any(k[: len(p)] == p for p in paths) == keep
+    }
+    return traverse_util.unflatten_dict(picked)
+
+
+def split_params(params: Any) -> tuple[dict, dict]:
+    """(trunk parameters, top parameters) of a ViTacPhys params tree."""
+    return _select(params, TOP_PARAM_PATHS, False), _select(params, TOP_PARAM_PATHS, True)
+
+
+def merge_params(a: Any, b: Any) -> dict:
+    """Union of two disjoint params trees (the inverse of `split_params`)."""
+    flat = traverse_util.flatten_dict(a)
+    flat.update(traverse_util.flatten_dict(b))
+    return traverse_util.unflatten_dict(flat)
+
+
+def shared_params(params: Any) -> dict:
+    """The last shared layer (GradNorm's W): the layers whose outputs directly form F_fused."""
+    return _select(params, SHARED_PARAM_PATHS, True)
+
+
+def make_optimizer(train_cfg: TrainConfig, steps_per_epoch: int | None = None):
+    """AdamW with decoupled weight decay on kernels (ndim >= 2) only; optional clipping, cosine."""
+    lr: Any = train_cfg.learning_rate
+    if train_cfg.lr_schedule == "cosine":
+        if steps_per_epoch is None:
+            raise ValueError("lr_schedule='cosine' needs steps_per_epoch")
+        lr = optax.cosine_decay_schedule(lr, train_cfg.epochs * steps_per_epoch)
+    tx = optax.adamw(
+        lr, weight_decay=train_cfg.weight_decay,
+        mask=lambda p: jax.tree.map(lambda x: x.ndim >= 2, p),
+    )
+    if train_cfg.grad_clip_norm is not None:
+        tx = optax.chain(optax.clip_by_global_norm(train_cfg.grad_clip_norm), tx)
+    return tx
+
+
+def init_train_state(
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    key: jax.Array,
+    normalizer: StiffnessNormalizer,
+    steps_per_epoch: int | None = None,
+) -> TrainState:
+    """One seed's initial state (pure; jit it, or use `init_train_states`)."""
+    model = ViTacPhys(model_cfg)
+    init_key, state_key = jax.random.split(key)
+    spec = batch_spec(model_cfg, 1)
+    example = {k: jnp.ones(s.shape, s.dtype) for k, s in spec.items()}
+    variables = model.init(init_key, example, train=False)
+    params = variables["params"]
+    tx = make_optimizer(train_cfg, steps_per_epoch)
+    weighting = make_weighting(train_cfg, len(TASKS), steps_per_epoch)
+    return TrainState(
+        params=params,
+        batch_stats=variables.get("batch_stats", {}),
+        opt_state=tx.init(params),
+        weighting=weighting.init(),
+        step=jnp.zeros((), jnp.int32),
+        key=state_key,
+        normalizer=StiffnessNormalizer(
+            jnp.asarray(normalizer.mu, jnp.float32), jnp.asarray(normalizer.sigma, jnp.float32)
+        ),
+    )
+
+
+def init_train_states(
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    keys: jax.Array,
+    normalizers: StiffnessNormalizer,
+    steps_per_epoch: int | None = None,
+) -> TrainState:
+    """Initial states of S seeds: keys (S,) typed keys, normalisers with (S,) fields.
+
+    The result is sharded over the "seed" mesh when there are several devices.
+    """
+    num_seeds = keys.shape[0]
+    mesh = seed_mesh(num_seeds)
+
+    def one(key, normalizer):
+        return init_train_state(model_cfg, train_cfg, key, normalizer, steps_per_epoch)
+
+    return jax.jit(jax.vmap(one), out_shardings=seed_sharding(mesh))(keys, normalizers)
+
+
+def build_train_step(
+    model_cfg: ModelConfig, train_cfg: TrainConfig, steps_per_epoch: int | None = None
+) -> Callable[[TrainState, Mapping[str, jax.Array]], tuple[TrainState, dict]]:
+    """Pure single-seed `train_step(state, batch) -> (state, metrics)`.
+
+    metrics: "step" (the step these losses belong to), "loss" (sum_i w_i L_i), "loss/<task>",
+    "weight/<task>" (weights used), "grad_norm" (global norm of the parameter gradient) and, with
+    GradNorm, "shared_grad_norm/<task>" (||grad L_i|| at the last shared layer).
+    """
+    model = ViTacPhys(model_cfg)
+    tx = make_optimizer(train_cfg, steps_per_epoch)
+    weighting = make_weighting(train_cfg, len(TASKS), steps_per_epoch)
+    per_task = train_cfg.task_weighting == "gradnorm"
+    num_tasks = len(TASKS)
+
+    def train_step(state: TrainState, batch: Mapping[str, jax.Array]):
+        step_key = jax.random.fold_in(state.key, state.step)
+        trunk_params, top_params = split_params(state.params)
+        text_mask = batch["text_mask"] if model_cfg.uses_text else None
+
+        def trunk_fn(p):
+            (features, _), mutated = model.apply(
+                {"params": p, "batch_stats": state.batch_stats}, batch, True,
+                method=ViTacPhys.trunk, mutable=["batch_stats"],
+            )
+            return features, mutated.get("batch_stats", {})
+
+        def top_fn(p, features):
+            outputs, aux = model.apply(
+                {"params": p}, features, text_mask, True, method=ViTacPhys.top,
+                rngs={"dropout": step_key},
+            )
+            return task_losses(outputs, aux, batch, state.normalizer, model_cfg)
+
+        features, trunk_vjp, batch_stats = jax.vjp(trunk_fn, trunk_params, has_aux=True)
+        losses_T, top_vjp = jax.vjp(top_fn, top_params, features)
+        weights_T = jax.lax.stop_gradient(state.weighting.weights)
+        metrics = {}
+        if per_task:
+            g_top_T, g_feat_T = jax.vmap(top_vjp)(jnp.eye(num_tasks, dtype=losses_T.dtype))
+
+            def weigh(g):
+                return jnp.tensordot(weights_T, g.astype(jnp.float32), axes=1).astype(g.dtype)
+
+            g_top, g_feat = jax.tree.map(weigh, g_top_T), jax.tree.map(weigh, g_feat_T)
+            task_grads = shared_params(g_top_T)
+            shared_norms = jnp.sqrt(
+                sum(jnp.sum(jnp.square(x.reshape(num_tasks, -1)), axis=1)
+                    for x in jax.tree.leaves(task_grads))
+            )
+            for i, task in enumerate(TASKS):
+                metrics[f"shared_grad_norm/{task}"] = shared_norms[i]
+        else:
+            g_top, g_feat = top_vjp(weights_T)
+            task_grads = None
+        (g_trunk,) = trunk_vjp(g_feat)
+        grads = merge_params(g_trunk, g_top)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        _, weighting_state = weighting.update(
+            state.weighting, task_grads=task_grads, task_losses=losses_T
+        )
+        metrics.update(
+            {"step": state.step, "loss": jnp.dot(weights_T, losses_T),
+             "grad_norm": optax.global_norm(grads)}
+        )
+        for i, task in enumerate(TASKS):
+            metrics[f"loss/{task}"] = losses_T[i]
+            metrics[f"weight/{task}"] = weights_T[i]
+        new_state = state.replace(
+            params=params, batch_stats=batch_stats, opt_state=opt_state,
+            weighting=weighting_state, step=state.step + 1,
+        )
+        return new_state, metrics
+
+    return train_step
+
+
+def build_eval_step(
+    model_cfg: ModelConfig,
+) -> Callable[[TrainState, Mapping[str, jax.Array]], dict]:
+    """Pure single-seed `eval_step(state, batch) -> predictions`.
+
+    predictions: "mass_class", "friction_class" (B,) int32 (ordinal: the paper's cutpoint rule;
+    ce: argmax), "mass_probs", "friction_probs" (B, 3), "stiffness" (B,) in N/mm,
+    "stiffness_normalized" (B,).
+    """
+    model = ViTacPhys(model_cfg)
+
+    def eval_step(state: TrainState, batch: Mapping[str, jax.Array]) -> dict:
+        outputs, aux = model.apply(
+            {"params": state.params, "batch_stats": state.batch_stats}, batch, False
+        )
+        predictions = {}
+        for task in ("mass", "friction"):
+            if model_cfg.head == "ordinal":
+                cut = aux[f"{task}_cutpoints"]
+                probs = ordinal.class_probs(outputs[task], cut, model_cfg.ordinal_scale)
+                classes = ordinal.decode(outputs[task], cut)
+            else:
+                probs = jax.nn.softmax(outputs[task].astype(jnp.float32), axis=-1)
+                classes = jnp.argmax(outputs[task], axis=-1).astype(jnp.int32)
+            predictions[f"{task}_class"], predictions[f"{task}_probs"] = classes, probs
+        predictions["stiffness_normalized"] = outputs["stiffness"]
+        predictions["stiffness"] = denormalize(state.normalizer, outputs["stiffness"])
+        return predictions
+
+    return eval_step
+
+
+def _with_inputs(step: Callable, gather: Gather | None, num_steps: int, carries_state: bool):
+    """Per-seed function of (state, batch) or (state, dataset, episode, t), optionally scanned."""
+    if gather is None:
+        one = step
+    else:
+        def one(state, dataset, episode_B, t_B):
+            return step(state, gather(dataset, episode_B, t_B))
+
+    if num_steps == 1:
+        return one
+    if not carries_state:
+        raise ValueError("num_steps > 1 is for training steps only")
+
+    def scanned(state, *inputs):
+        # inputs: a batch with leaves (K, B, ...) or (dataset, episode (K, B), t (K, B)).
+        if gather is None:
+            return jax.lax.scan(one, state, inputs[0])
+        dataset, episode_KxB, t_KxB = inputs
+        return jax.lax.scan(lambda s, et: one(s, dataset, *et), state, (episode_KxB, t_KxB))
+
+    return scanned
+
+
+def _jit_over_seeds(fn: Callable, num_seeds: int, gather: Gather | None, donate: bool):
+    in_axes = (0, 0) if gather is None else (0, None, 0, 0)
+    mesh = seed_mesh(num_seeds)
+    kwargs = {"donate_argnums": (0,)} if donate else {}
+    if mesh is not None:
+        seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
+        kwargs["in_shardings"] = (
+            (seeds, seeds) if gather is None else (seeds, replicated, seeds, seeds)
+        )
+        kwargs["out_shardings"] = seeds
+    return jax.jit(jax.vmap(fn, in_axes=in_axes), **kwargs)
+
+
+def make_train_step(
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    *,
+    num_seeds: int | None = None,
+    steps_per_epoch: int | None = None,
+    gather: Gather | None = None,
+    num_steps: int = 1,
+):
+    """Jitted, state-donating, seed-vmapped training step.
+
+    Without `gather`: `step(state, batch) -> (state, metrics)` with batch leaves (S, B, ...)
+    ((S, K, B, ...) for num_steps=K > 1). With `gather`: `step(state, dataset, episode, t)`, where
+    `dataset` is a pytree of device arrays shared by all seeds and episode, t are int32 (S, B)
+    ((S, K, B)). Metrics have leaves (S,) ((S, K): one entry per step, so a NaN can be located).
+    num_seeds (default train_cfg.num_seeds) fixes the device sharding of the seed axis.
+    """
+    if not isinstance(num_steps, int) or num_steps < 1:
+        raise ValueError(f"num_steps must be a positive int, got {num_steps!r}")
+    step = build_train_step(model_cfg, train_cfg, steps_per_epoch)
+    fn = _with_inputs(step, gather, num_steps, carries_state=True)
+    return _jit_over_seeds(fn, num_seeds or train_cfg.num_seeds, gather, donate=True)
+
+
+def make_eval_step(model_cfg: ModelConfig, *, num_seeds: int, gather: Gather | None = None):
+    """Jitted, seed-vmapped `eval(state, batch)` or `eval(state, dataset, episode, t)`."""
+    fn = _with_inputs(build_eval_step(model_cfg), gather, 1, carries_state=False)
+    return _jit_over_seeds(fn, num_seeds, gather, donate=False)
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A task loss became NaN or infinite; the message names the step, the seed and the task."""
+
+
+def check_finite(metrics: Mapping[str, Any]) -> None:
+    """Raise NonFiniteLossError at the first non-finite loss in a step's (or K steps') metrics.
+
+    Accepts the metrics of the step functions, on the host or the device: leaves () (one seed,
+    unvmapped), (S,) or (S, K) (seed axis first). The step number comes from metrics["step"].
+    """
+    steps = np.asarray(metrics["step"])
+    names = [f"loss/{t}" for t in TASKS] + ["loss"]
+    found = []
+    for rank, name in enumerate(names):
+        if name not in metrics:
+            continue
+        values = np.asarray(metrics[name])
+        for index in np.argwhere(~np.isfinite(values)):
+            where = tuple(index)
+            seed = int(where[0]) if where else None
+            found.append((int(steps[where]), seed or 0, rank, seed, name, float(values[where])))
+    if not found:
+        return
+    step, _, _, seed, name, value = min(found)
+    task = "total" if name == "loss" else name.split("/", 1)[1]
+    of_seed = "" if seed is None else f" of seed {seed}"
+    raise NonFiniteLossError(f"non-finite {task} loss ({value}) at step {step}{of_seed}")
