@@ -55,22 +55,32 @@ _SHAPES = {
     "torus": "ring-shaped",
 }
 # (density-like weight factor, stiffness phrase, friction tendency) per material keyword.
+# Keyword (matched at a word start, first match wins, so specific keys come first) -> (weight
+# factor relative to water, stiffness phrase, friction tendency).
 _MATERIALS = {
+    "rigid foam": (0.1, "fairly rigid for a foam, though a firm pinch may dent it", 1),
+    "soft rubber": (1.1, "soft; it should compress noticeably under a pinch", 3),
+    "steel": (3.5, "rigid; it should not visibly deform", 0),
     "metal": (3.0, "rigid; it should not visibly deform under a pinch", 0),
     "alumin": (1.6, "rigid, though a thin can wall might dent under a hard squeeze", 0),
-    "steel": (3.5, "rigid; it should not visibly deform", 0),
+    "tin": (1.6, "rigid, though a thin can wall might dent under a hard squeeze", 0),
     "glass": (2.5, "rigid and brittle-looking", -1),
     "ceramic": (2.3, "rigid", 0),
+    "stoneware": (2.3, "rigid", 0),
+    "enamel": (2.3, "rigid", 0),
+    "porcelain": (2.3, "rigid", 0),
     "wood": (0.8, "rigid", 1),
     "plastic": (1.0, "mostly rigid, although thin plastic walls may flex a little", -1),
     "cardboard": (0.4, "fairly stiff but likely to dent or give under a firm pinch", 1),
+    "kraft": (0.3, "fairly stiff but likely to give under a firm pinch", 1),
     "paper": (0.3, "fairly stiff but likely to give under a firm pinch", 1),
-    "rubber": (1.1, "moderately soft; it should compress under a firm pinch", 2),
-    "silicone": (1.1, "soft and elastic", 2),
+    "rubber": (1.1, "moderately soft; it should compress under a firm pinch", 3),
+    "silicone": (1.1, "soft and elastic", 3),
     "foam": (0.08, "very soft; it should compress easily", 1),
     "sponge": (0.08, "very soft and spongy", 1),
     "fruit": (0.9, "firm but slightly yielding, like fruit", 0),
-    "peel": (0.9, "firm but slightly yielding", 0),
+    "peel": (0.9, "firm but slightly yielding, like fruit peel", 0),
+    "skin": (0.9, "firm but slightly yielding, like fruit", 0),
     "fabric": (0.3, "soft and pliable", 1),
 }
 _FINISHES = {
@@ -87,7 +97,12 @@ _FINISHES = {
     "rough": 1,
     "grip": 1,
     "rubbery": 1,
+    "ribbed": 1,
+    "dimpl": 1,
+    "fuzzy": 1,
+    "varnish": -1,
 }
+_CONTAINERS = r"cup|mug|bottle|can\b|cans|box|package|carton|glass|jar"
 _FILL_WORDS = {"empty": 0.0, "quarter": 0.25, "half": 0.5, "three": 0.75, "full": 1.0}
 _CONF = (
     ("low confidence", "a weak guess", "uncertain"),
@@ -133,7 +148,12 @@ def fill_fraction(value: object) -> float | None:
 
 
 def _lookup(table: dict, text: str):
-    return next((v for k, v in table.items() if k in text), None)
+    return next((v for k, v in table.items() if re.search(r"\b" + k, text)), None)
+
+
+def _tendency(text: str) -> int:
+    """Sum of the friction tendencies of every finish word in ``text`` (gloss -1, rough +1, ...)."""
+    return sum(v for k, v in _FINISHES.items() if re.search(r"\b" + k, text))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,6 +167,7 @@ class SceneDescriber:
         rng = np.random.default_rng(seed)
         pick = lambda options: options[int(rng.integers(len(options)))]  # noqa: E731
         a = view.appearance
+        category = view.category.replace("_", " ")
         shape = str(a.get("appearance_shape", "")).strip().lower()
         material = str(a.get("appearance_material", "")).strip().lower()
         finish = str(a.get("appearance_finish", "")).strip().lower()
@@ -167,9 +188,9 @@ class SceneDescriber:
         parts.append(
             pick(
                 (
-                    f"It appears to belong to the {view.category} category.",
-                    f"The object looks like an item from the {view.category} category.",
-                    f"Visually it fits the {view.category} category.",
+                    f"It appears to belong to the {category} category.",
+                    f"The object looks like an item from the {category} category.",
+                    f"Visually it fits the {category} category.",
                 )
             )
         )
@@ -227,7 +248,9 @@ class SceneDescriber:
         if dims:
             volume = math.prod((dims + dims[-1:] * 2)[:3]) / 1000.0  # cm^3 of the bounding box
             density = mat[0] if mat else 1.0
-            hollow = 0.15 if fill is not None else 0.5  # containers are mostly air plus content
+            # Containers (a fill cue, or a container-like category) are mostly air plus content.
+            container = fill is not None or re.search(_CONTAINERS, view.category.lower())
+            hollow = 0.15 if container else 0.5
             grams = volume * (density * hollow + (fill or 0.0) * 0.6)
             mass = "low" if grams < 120 else "medium" if grams < 450 else "high"
             hyps.append(f"mass probably {mass} ({pick(_CONF[informed])})")
@@ -237,7 +260,7 @@ class SceneDescriber:
             hyps.append(f"stiffness: {mat[1]} ({pick(_CONF[1])})")
         else:
             hyps.append(f"stiffness unclear from the images ({pick(_CONF[0])})")
-        slip = (mat[2] if mat else 0) + (_lookup(_FINISHES, finish) or 0)
+        slip = (mat[2] if mat else 0) + _tendency(f"{finish} {material}")
         friction = "low" if slip < 0 else "medium" if slip < 2 else "high"
         hyps.append(f"friction coefficient likely {friction} ({pick(_CONF[int(bool(finish))])})")
         order = rng.permutation(len(hyps))

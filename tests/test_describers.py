@@ -238,6 +238,30 @@ def test_scene_descriptions_ignore_property_columns(dataset, tmp_path):
     assert after == before
 
 
+def test_scene_describer_reads_the_simulated_catalogue():
+    """The simulator's appearance vocabulary is understood: materials map to stiffness cues."""
+    catalogue = pytest.importorskip("vitacphys_jax.sim.catalogue")
+    frames = np.zeros((5, 90, 160, 3), np.uint8)
+    specs = catalogue.make_catalogue(0)
+    texts = [
+        SceneDescriber().describe(
+            PreContactView(
+                episode_id=f"{s.object_id}-vertical-00",
+                category=s.category,
+                protocol="vertical",
+                embodiment="human",
+                trial=0,
+                frames=frames,
+                appearance=s.appearance,
+            )
+        )
+        for s in specs
+    ]
+    unclear = [t for t in texts if "stiffness unclear" in t or "mass hard to judge" in t]
+    assert len(unclear) <= len(texts) // 10, unclear[:3]
+    assert not any("_" in t for t in texts)
+
+
 def test_appearance_parsers():
     assert color_name("#ff0000") == "red" and color_name("0.1, 0.2, 0.8") == "blue"
     assert color_name((20, 160, 60)) == "green" and color_name("navy blue") == "navy blue"
