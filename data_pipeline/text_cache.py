@@ -248,6 +248,8 @@ def _ensure(
     # Imported here: jax loads only when features are needed (and tests can swap encode_texts).
     from vitacphys_jax.text.encoder import encode_texts, load_text_encoder
 
+    if batch_size < 1:
+        raise ValueError(f"batch_size={batch_size} must be >= 1")
     t0 = time.perf_counter()
     d = _resolve(describer)
     before, _ = read_descriptions(descriptions_path(dataset_dir, d.name))

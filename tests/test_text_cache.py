@@ -118,6 +118,8 @@ def test_concurrent_describing_records_every_episode_once(root):
     assert texts == {e: SceneDescriber().describe(read_precontact_view(root, e)) for e in ids}
     with pytest.raises(ValueError, match="workers"):
         text_cache.ensure_descriptions(root, ids, d, workers=0)
+    with pytest.raises(ValueError, match="batch_size"):
+        text_cache.ensure_text_features(root, ids, d, batch_size=0, progress=False)
 
 
 def test_corrupt_description_file_is_refused_naming_the_line(root):
