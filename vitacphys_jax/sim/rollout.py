@@ -1,0 +1,123 @@
+"""Batched episodes: the simulated person in the lab, one jit over vmapped trials.
+
+`simulate` runs `n_frames` 30 Hz frames per trial and records, per frame, everything the
+dataset and the measurements need: tactile maps, the state to render from, hand joints and
+actions, pad forces, object and wrist motion, jaw compression and pad separation. Nothing is
+rendered here; the generator renders only the frames it keeps (rendering dominates cost).
+
+One compiled function serves every object (objects differ only in batched model fields) and
+every protocol (protocols differ only in data), for a given embodiment, batch size and length.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from vitacphys_jax.sim import demonstrator
+from vitacphys_jax.sim import env as env_lib
+from vitacphys_jax.sim import world
+
+
+def episodes_from_specs(specs, protocols) -> env_lib.Episode:
+    """Stacked `Episode` of `(B,)` leaves from object specs and protocol names (one per trial)."""
+    if len(specs) != len(protocols):
+        raise ValueError(f"{len(specs)} objects but {len(protocols)} protocols")
+    bad = [p for p in protocols if p not in env_lib.PROTOCOLS]
+    if bad:
+        raise ValueError(f"protocols {bad} not in {env_lib.PROTOCOLS}")
+    return env_lib.Episode(
+        half=jnp.asarray(np.array([s.half for s in specs], dtype=np.float32)),
+        mass=jnp.asarray(np.array([s.mass_kg for s in specs], dtype=np.float32)),
+        friction=jnp.asarray(np.array([s.friction for s in specs], dtype=np.float32)),
+        stiffness=jnp.asarray(np.array([s.stiffness_n_per_mm for s in specs], dtype=np.float32)),
+        crush_mm=jnp.asarray(np.array([min(s.crush_mm, 1e6) for s in specs], dtype=np.float32)),
+        protocol=jnp.asarray(np.array([env_lib.PROTOCOLS.index(p) for p in protocols], dtype=np.int32)),
+    )
+
+
+def trial(lab: env_lib.Lab, mx: mjx.Model, key: jax.Array, episode: env_lib.Episode, n_frames: int) -> dict:
+    """One trial of the simulated person; per-frame records with a leading `(n_frames,)` axis.
+
+    Frame t holds the observation at t and the action taken from it.
+    """
+    k_reset, k_plan = jax.random.split(key)
+    state, _ = lab.reset(mx, k_reset, episode)
+    person = demonstrator.plan(k_plan, lab, episode, state.script)
+    demo = demonstrator.init(state)
+
+    def frame(carry, _):
+        state, demo = carry
+        action, demo = demonstrator.act(lab, person, demo, state)
+        record = {
+            "tactile": state.obs["tactile"],
+            "qpos": state.data.qpos.astype(jnp.float32),
+            "hand_qpos": state.obs["proprio"].astype(jnp.float32),
+            "action": action.astype(jnp.float32),
+            "pad_force": state.obs["pad_force"],
+            "pad_load": state.obs["pad_load"],
+            "object_pos": state.metrics["object_pos"],
+            "wrist_pos": state.metrics["wrist_pos"],
+            "compression_m": state.metrics["compression_m"],
+            "separation_m": state.metrics["separation_m"],
+            "t_grasp": state.t_grasp,
+        }
+        state = lab.step(mx, state, action)
+        return (state, demo), record
+
+    _, records = jax.lax.scan(frame, (state, demo), None, length=n_frames)
+    records["f_plan"] = jnp.broadcast_to(person.f_plan, (n_frames,))
+    return records
+
+
+@functools.lru_cache(maxsize=None)
+def compiled_trials(embodiment: str, n_frames: int):
+    """`jit(vmap(trial))` for an embodiment and length: call with (model, in_axes-tree-id, ...).
+
+    Returns a function `(batched_model, in_axes, keys (B,), episodes (B,)) -> records (B, T, ...)`;
+    jax caches one executable per batch size and in_axes structure.
+    """
+    lab = env_lib.Lab(embodiment)
+
+    @functools.partial(jax.jit, static_argnums=(1,))
+    def run(mx_b, in_axes, keys, episodes):
+        fn = functools.partial(trial, lab, n_frames=n_frames)
+        return jax.vmap(fn, in_axes=(in_axes.tree, 0, 0))(mx_b, keys, episodes)
+
+    return run
+
+
+class StaticAxes:
+    """Hashable wrapper so an in_axes pytree can be a static jit argument."""
+
+    def __init__(self, tree):
+        self.tree = tree
+        self._key = tuple(jax.tree_util.tree_leaves(tree, is_leaf=lambda x: x is None))
+
+    def __hash__(self):
+        return hash(self._key)
+
+    def __eq__(self, other):
+        return isinstance(other, StaticAxes) and self._key == other._key
+
+
+def simulate(embodiment: str, specs, protocols, keys, n_frames: int) -> dict:
+    """Run trials of `specs[i]` under `protocols[i]` with `keys[i]`; returns numpy records.
+
+    Args:
+      specs: B `ObjectSpec`s (repeat an object for several trials). protocols: B names from
+        `env.PROTOCOLS`. keys: `(B,)` typed PRNG keys. n_frames: frames per trial.
+    Returns:
+      dict of `(B, n_frames, ...)` numpy arrays (see `trial`).
+    """
+    mx = world.mjx_model(embodiment)
+    fields = world.object_model_fields(embodiment, specs)
+    mx_b, in_axes = world.batched_model(mx, fields)
+    episodes = episodes_from_specs(specs, protocols)
+    run = compiled_trials(embodiment, n_frames)
+    out = run(mx_b, StaticAxes(in_axes), keys, episodes)
+    return jax.tree_util.tree_map(np.asarray, out)
