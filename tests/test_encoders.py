@@ -36,7 +36,7 @@ def test_downscale_is_block_average():
 
 
 def test_modality_encoder_ignores_the_first_frame_content():
-    enc = ModalityEncoder(True, True, (4, 8), (1, 1), stream_dim=6, model_dim=5, downscale=5)
+    enc = ModalityEncoder(True, True, (4,), (1,), stream_dim=6, model_dim=5, downscale=5)
     rng = np.random.default_rng(0)
     frames = jnp.asarray(rng.integers(0, 256, size=(2, 15, 180, 40, 1)), jnp.uint8)
     flow = jnp.asarray(rng.normal(size=(2, 14, 180, 40, 2)), jnp.float16)

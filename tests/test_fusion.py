@@ -10,7 +10,7 @@ from vitacphys_jax.fusion import CrossAttention, GatedText
 def _np_mha(p, q_in, kv_in, mask=None):
     """Multi-head attention written out: per-head projections, scaled dot products, softmax."""
     q = np.einsum("bqd,dhk->bqhk", q_in, p["query"]["kernel"]) + p["query"]["bias"]
-    k = np.einsum("bld,dhk->blhk", kv_in, p["key"]["kernel"]) + p["key"]["bias"]
+    k = np.einsum("bld,dhk->blhk", kv_in, p["key"]["kernel"])
     v = np.einsum("bld,dhk->blhk", kv_in, p["value"]["kernel"]) + p["value"]["bias"]
     logits = np.einsum("bqhk,blhk->bhql", q, k) / np.sqrt(q.shape[-1])
     if mask is not None:

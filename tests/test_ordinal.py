@@ -77,13 +77,18 @@ def test_cutpoints_stay_ordered_under_adversarial_updates():
 
     opt = optax.sgd(50.0)
     state = opt.init(params)
-    rng = np.random.default_rng(1)
-    for _ in range(200):
-        grads = jax.grad(loss)(params)
-        updates, state = opt.update(grads, state)
+
+    @jax.jit
+    def step(params, state, jump):
+        updates, state = opt.update(jax.grad(loss)(params), state)
         params = optax.apply_updates(params, updates)
         # plus an arbitrary random jump of both raw parameters
-        params = jax.tree.map(lambda x: x + rng.normal(0, 20.0), params)
+        return jax.tree.map(lambda x, j: x + j, params, jump), state
+
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        jump = jax.tree.map(lambda x: np.float32(rng.normal(0, 20.0)), params)
+        params, state = step(params, state, jump)
         c = np.asarray(module.apply(params))
         assert c[0] < c[1], c
     nll = ordinal.nll(jnp.array([float(c.mean())]), jnp.asarray(c), jnp.array([1]))

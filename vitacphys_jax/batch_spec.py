@@ -41,31 +41,31 @@ def batch_spec(cfg: ModelConfig, batch_size: int) -> dict[str, jax.ShapeDtypeStr
     }
 
 
-def random_batch(key: jax.Array, cfg: ModelConfig, batch_size: int) -> dict[str, jax.Array]:
+def random_batch(
+    rng: np.random.Generator | int, cfg: ModelConfig, batch_size: int
+) -> dict[str, jax.Array]:
     """A batch of random inputs and labels with the contract's shapes and dtypes.
 
-    For initialisation, tests and benchmarks; stiffness labels are log-uniform in [0.1, 10] N/mm,
-    text masks keep a random-length prefix (the sentence token is always real), weights are 1.
+    For initialisation, tests and benchmarks. Drawn on the host from a NumPy generator (or seed):
+    nothing to compile. Stiffness labels are log-uniform in [0.1, 10] N/mm, text masks keep a
+    random-length prefix (the sentence token is always real), weights are 1.
     """
+    rng = np.random.default_rng(rng)
     spec = batch_spec(cfg, batch_size)
-    keys = dict(zip(spec, jax.random.split(key, len(spec))))
     batch = {}
     for name in ("rgb", "tactile"):
-        s = spec[name]
-        batch[name] = jax.random.randint(keys[name], s.shape, 0, 256, jnp.int32).astype(s.dtype)
+        batch[name] = rng.integers(0, 256, spec[name].shape, dtype=np.uint8)
     for name in ("rgb_flow", "tactile_flow", "text"):
-        s = spec[name]
-        batch[name] = jax.random.normal(keys[name], s.shape, jnp.float32).astype(s.dtype)
-    lengths_B = jax.random.randint(keys["text_mask"], (batch_size,), 1, NUM_TEXT_TOKENS + 1)
-    batch["text_mask"] = jnp.arange(NUM_TEXT_TOKENS)[None, :] < lengths_B[:, None]
+        batch[name] = rng.standard_normal(spec[name].shape, np.float32).astype(np.float16)
+    lengths_B = rng.integers(1, NUM_TEXT_TOKENS + 1, batch_size)
+    batch["text_mask"] = np.arange(NUM_TEXT_TOKENS)[None, :] < lengths_B[:, None]
     for name in ("mass_class", "friction_class"):
-        batch[name] = jax.random.randint(keys[name], (batch_size,), 0, 3, jnp.int32)
-    log_k_B = jax.random.uniform(keys["stiffness"], (batch_size,), minval=-1.0, maxval=1.0)
-    batch["stiffness"] = (10.0**log_k_B).astype(jnp.float32)
-    batch["episode"] = jnp.arange(batch_size, dtype=jnp.int32)
-    batch["t"] = jnp.full((batch_size,), 29, jnp.int32)
-    batch["weight"] = jnp.ones((batch_size,), jnp.float32)
-    return batch
+        batch[name] = rng.integers(0, 3, batch_size).astype(np.int32)
+    batch["stiffness"] = (10.0 ** rng.uniform(-1.0, 1.0, batch_size)).astype(np.float32)
+    batch["episode"] = np.arange(batch_size, dtype=np.int32)
+    batch["t"] = np.full((batch_size,), 29, np.int32)
+    batch["weight"] = np.ones((batch_size,), np.float32)
+    return {k: jnp.asarray(v) for k, v in batch.items()}
 
 
 def required_input_keys(cfg: ModelConfig) -> tuple[str, ...]:

@@ -174,6 +174,7 @@ class TrainConfig:
       learning_rate: AdamW learning rate (peak value with the cosine schedule).
       weight_decay: AdamW decoupled weight decay, applied to kernels only (not to biases, norms,
         cutpoints).
+      adam_eps: AdamW's epsilon.
       batch_size: windows per step and seed.
       epochs: passes over the training windows.
       lr_schedule: "constant" or "cosine" (decay to 0 over `epochs` epochs).
@@ -190,6 +191,7 @@ class TrainConfig:
 
     learning_rate: float = 5e-5
     weight_decay: float = 1e-4
+    adam_eps: float = 1e-8
     batch_size: int = 32
     epochs: int = 30
     lr_schedule: str = "constant"
@@ -206,6 +208,7 @@ class TrainConfig:
         _positive_float("learning_rate", self.learning_rate)
         _positive_float("gradnorm_lr", self.gradnorm_lr)
         _positive_float("dwa_temperature", self.dwa_temperature)
+        _positive_float("adam_eps", self.adam_eps)
         if not isinstance(self.weight_decay, (int, float)) or self.weight_decay < 0:
             raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay!r}")
         if not isinstance(self.gradnorm_alpha, (int, float)) or self.gradnorm_alpha < 0:
@@ -241,11 +244,11 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
         head_hidden=64,
         input_downscale=2,
     ),
-    # Two ResNet stages of one block: XLA's compile time grows with the number of layers, and the
-    # tests compile every component.
+    # One ResNet stage of one block: XLA's compile time grows with the number of layers, and the
+    # tests compile the whole model several times.
     "tiny": ModelConfig(
-        resnet_widths=(4, 8),
-        resnet_blocks=(1, 1),
+        resnet_widths=(4,),
+        resnet_blocks=(1,),
         stream_dim=8,
         model_dim=8,
         num_heads=2,
@@ -254,6 +257,7 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
         text_heads=2,
         head_hidden=8,
         input_downscale=5,
+        dropout_rate=0.1,  # so that the tests exercise the per-step keys
     ),
 }
 
@@ -269,7 +273,13 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
         gradnorm_lr=5e-3,
         windows_per_episode=4,
     ),
-    "tiny": TrainConfig(learning_rate=1e-3, batch_size=4, epochs=2, gradnorm_lr=1e-2),
+    # Adam moves a parameter by about lr whatever the size of its gradient, so on gradients that
+    # are zero up to rounding (biases in front of a batch norm) it turns float-level differences
+    # into lr-sized ones. The tests compare training trajectories (vmapped vs single seeds, sharded
+    # vs one device), so the tiny preset damps such updates with a large epsilon.
+    "tiny": TrainConfig(
+        learning_rate=1e-3, adam_eps=1e-3, batch_size=4, epochs=2, gradnorm_lr=1e-2
+    ),
 }
 
 

@@ -39,7 +39,9 @@ class CrossAttention(nn.Module):
     def setup(self):
         head_dim = self.qkv_features // self.num_heads
         self.query = nn.DenseGeneral((self.num_heads, head_dim), dtype=self.dtype)
-        self.key = nn.DenseGeneral((self.num_heads, head_dim), dtype=self.dtype)
+        # No key bias: it adds q.b to every logit of a query alike, which the softmax ignores, so
+        # its gradient is zero up to rounding and Adam would only move it by noise.
+        self.key = nn.DenseGeneral((self.num_heads, head_dim), use_bias=False, dtype=self.dtype)
         self.value = nn.DenseGeneral((self.num_heads, head_dim), dtype=self.dtype)
         self.out = nn.DenseGeneral(self.out_features, axis=(-2, -1), dtype=self.dtype)
 

@@ -17,6 +17,7 @@ so a resumed run replays the same keys.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -33,7 +34,7 @@ from vitacphys_jax.config import ModelConfig, TrainConfig
 from vitacphys_jax.losses import TASKS, task_losses
 from vitacphys_jax.normalization import StiffnessNormalizer, denormalize
 from vitacphys_jax.predictor import SHARED_PARAM_PATHS, TOP_PARAM_PATHS, ViTacPhys
-from vitacphys_jax.sharding import replicated_sharding, seed_mesh, seed_sharding
+from vitacphys_jax.sharding import put_seeds, replicated_sharding, seed_mesh, seed_sharding
 from vitacphys_jax.task_weighting import make_weighting
 
 Gather = Callable[[Any, jax.Array, jax.Array], Mapping[str, jax.Array]]
@@ -85,7 +86,7 @@ def make_optimizer(train_cfg: TrainConfig, steps_per_epoch: int | None = None):
             raise ValueError("lr_schedule='cosine' needs steps_per_epoch")
         lr = optax.cosine_decay_schedule(lr, train_cfg.epochs * steps_per_epoch)
     tx = optax.adamw(
-        lr, weight_decay=train_cfg.weight_decay,
+        lr, eps=train_cfg.adam_eps, weight_decay=train_cfg.weight_decay,
         mask=lambda p: jax.tree.map(lambda x: x.ndim >= 2, p),
     )
     if train_cfg.grad_clip_norm is not None:
@@ -122,24 +123,40 @@ def init_train_state(
     )
 
 
+@functools.lru_cache(maxsize=16)
+def _jitted_init(model_cfg, train_cfg, steps_per_epoch):
+    return jax.jit(functools.partial(
+        init_train_state, model_cfg, train_cfg, steps_per_epoch=steps_per_epoch
+    ))
+
+
 def init_train_states(
     model_cfg: ModelConfig,
     train_cfg: TrainConfig,
     keys: jax.Array,
     normalizers: StiffnessNormalizer,
     steps_per_epoch: int | None = None,
+    devices: list[jax.Device] | None = None,
 ) -> TrainState:
     """Initial states of S seeds: keys (S,) typed keys, normalisers with (S,) fields.
 
-    The result is sharded over the "seed" mesh when there are several devices.
+    Seed i's state is exactly `init_train_state(..., keys[i], normalizer i)`: one compiled
+    single-seed initialisation runs S times (initialisation is cheap to run but expensive to
+    compile, mostly for the random initialisers), then the states are stacked and sharded over
+    the "seed" mesh of `devices` (default: all) when there are several.
     """
     num_seeds = keys.shape[0]
-    mesh = seed_mesh(num_seeds)
-
-    def one(key, normalizer):
-        return init_train_state(model_cfg, train_cfg, key, normalizer, steps_per_epoch)
-
-    return jax.jit(jax.vmap(one), out_shardings=seed_sharding(mesh))(keys, normalizers)
+    init = _jitted_init(model_cfg, train_cfg, steps_per_epoch)
+    # The non-partitionable threefry draws from the same distributions and compiles about twice
+    # as fast on CPU (the random initialisers dominate the compile); each seed's initialisation
+    # runs on one device, so partitionable bits would buy nothing here.
+    with jax.threefry_partitionable(False):
+        states = [
+            init(keys[i], StiffnessNormalizer(normalizers.mu[i], normalizers.sigma[i]))
+            for i in range(num_seeds)
+        ]
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+    return put_seeds(stacked, seed_mesh(num_seeds, devices))
 
 
 def build_train_step(
@@ -206,7 +223,7 @@ def build_train_step(
         )
         metrics.update(
             {"step": state.step, "loss": jnp.dot(weights_T, losses_T),
-             "grad_norm": optax.global_norm(grads)}
+             "grad_norm": optax.tree.norm(grads)}
         )
         for i, task in enumerate(TASKS):
             metrics[f"loss/{task}"] = losses_T[i]
@@ -275,17 +292,16 @@ def _with_inputs(step: Callable, gather: Gather | None, num_steps: int, carries_
     return scanned
 
 
-def _jit_over_seeds(fn: Callable, num_seeds: int, gather: Gather | None, donate: bool):
+def _jit_over_seeds(fn: Callable, num_seeds: int, gather: Gather | None, donate: bool, devices):
     in_axes = (0, 0) if gather is None else (0, None, 0, 0)
-    mesh = seed_mesh(num_seeds)
-    kwargs = {"donate_argnums": (0,)} if donate else {}
-    if mesh is not None:
-        seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
-        kwargs["in_shardings"] = (
-            (seeds, seeds) if gather is None else (seeds, replicated, seeds, seeds)
-        )
-        kwargs["out_shardings"] = seeds
-    return jax.jit(jax.vmap(fn, in_axes=in_axes), **kwargs)
+    mesh = seed_mesh(num_seeds, None if devices is None else list(devices))
+    seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
+    return jax.jit(
+        jax.vmap(fn, in_axes=in_axes),
+        donate_argnums=(0,) if donate else (),
+        in_shardings=(seeds, seeds) if gather is None else (seeds, replicated, seeds, seeds),
+        out_shardings=seeds,
+    )
 
 
 def make_train_step(
@@ -296,6 +312,7 @@ def make_train_step(
     steps_per_epoch: int | None = None,
     gather: Gather | None = None,
     num_steps: int = 1,
+    devices: tuple[jax.Device, ...] | None = None,
 ):
     """Jitted, state-donating, seed-vmapped training step.
 
@@ -303,19 +320,38 @@ def make_train_step(
     ((S, K, B, ...) for num_steps=K > 1). With `gather`: `step(state, dataset, episode, t)`, where
     `dataset` is a pytree of device arrays shared by all seeds and episode, t are int32 (S, B)
     ((S, K, B)). Metrics have leaves (S,) ((S, K): one entry per step, so a NaN can be located).
-    num_seeds (default train_cfg.num_seeds) fixes the device sharding of the seed axis.
+    num_seeds (default train_cfg.num_seeds) and devices (default: all) fix the sharding of the
+    seed axis. Calls with the same arguments return the same function, so nothing recompiles.
     """
     if not isinstance(num_steps, int) or num_steps < 1:
         raise ValueError(f"num_steps must be a positive int, got {num_steps!r}")
+    return _make_train_step(
+        model_cfg, train_cfg, num_seeds or train_cfg.num_seeds, steps_per_epoch, gather,
+        num_steps, None if devices is None else tuple(devices),
+    )
+
+
+@functools.lru_cache(maxsize=32)
+def _make_train_step(model_cfg, train_cfg, num_seeds, steps_per_epoch, gather, num_steps, devices):
     step = build_train_step(model_cfg, train_cfg, steps_per_epoch)
     fn = _with_inputs(step, gather, num_steps, carries_state=True)
-    return _jit_over_seeds(fn, num_seeds or train_cfg.num_seeds, gather, donate=True)
+    return _jit_over_seeds(fn, num_seeds, gather, donate=True, devices=devices)
 
 
-def make_eval_step(model_cfg: ModelConfig, *, num_seeds: int, gather: Gather | None = None):
-    """Jitted, seed-vmapped `eval(state, batch)` or `eval(state, dataset, episode, t)`."""
+@functools.lru_cache(maxsize=32)
+def make_eval_step(
+    model_cfg: ModelConfig,
+    *,
+    num_seeds: int,
+    gather: Gather | None = None,
+    devices: tuple[jax.Device, ...] | None = None,
+):
+    """Jitted, seed-vmapped `eval(state, batch)` or `eval(state, dataset, episode, t)`.
+
+    Leaves (S, B, ...) in, predictions (S, B, ...) out (see `build_eval_step`).
+    """
     fn = _with_inputs(build_eval_step(model_cfg), gather, 1, carries_state=False)
-    return _jit_over_seeds(fn, num_seeds, gather, donate=False)
+    return _jit_over_seeds(fn, num_seeds, gather, donate=False, devices=devices)
 
 
 class NonFiniteLossError(FloatingPointError):
