@@ -7,7 +7,7 @@
   [2, 2, 2, 2] basic blocks, 64-128-256-512 channels, 512-d projections and GRUs, 1024-d pooled
   visual-tactile vector, 257 x D text tokens projected to 256). D defaults to 768 (the paper's BERT);
   our default MiniLM text cache gives D = 384: pass `text_dim=384`.
-- `cpu`: every component of `paper`, narrower, on inputs average-pooled by 2 inside the model, so
+- `cpu`: every component of `paper`, narrower, on inputs average-pooled by 5 inside the model, so
   that three seeds train in minutes on 2 CPU cores.
 - `tiny`: for tests (seconds to compile and run).
 
@@ -230,10 +230,12 @@ class TrainConfig:
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
     "paper": ModelConfig(),
-    # Measured on 2 CPU cores (BENCHMARKS.md, "Predictor core"): a quarter of the paper's widths on
-    # half-resolution inputs keeps every component and trains three seeds in minutes.
+    # Sized by measurement on 2 shared CPU cores (BENCHMARKS.md, "Predictor core"): an eighth of
+    # the paper's widths on inputs average-pooled by 5 (visual 18x32, tactile 36x8) keeps every
+    # component and trains 3 vmapped seeds at about 20 windows/s even on a loaded machine; with
+    # input_downscale=2 a window costs about 3x more (widths 16-128: about 15x more).
     "cpu": ModelConfig(
-        resnet_widths=(16, 32, 64, 128),
+        resnet_widths=(8, 16, 32, 64),
         resnet_blocks=(2, 2, 2, 2),
         stream_dim=64,
         model_dim=64,
@@ -242,7 +244,7 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
         text_proj_dim=64,
         text_heads=4,
         head_hidden=64,
-        input_downscale=2,
+        input_downscale=5,
     ),
     # One ResNet stage of one block: XLA's compile time grows with the number of layers, and the
     # tests compile the whole model several times.

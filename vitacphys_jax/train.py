@@ -293,11 +293,12 @@ def _with_inputs(step: Callable, gather: Gather | None, num_steps: int, carries_
 
 
 def _jit_over_seeds(fn: Callable, num_seeds: int, gather: Gather | None, donate: bool, devices):
-    in_axes = (0, 0) if gather is None else (0, None, 0, 0)
+    # vmap, not a loop over seeds: measured on 2 CPU cores, a lax.map over 3 seeds ran ~12x
+    # slower than three separate steps, the vmap (grouped convolutions) ~1.7x slower.
     mesh = seed_mesh(num_seeds, None if devices is None else list(devices))
     seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
     return jax.jit(
-        jax.vmap(fn, in_axes=in_axes),
+        jax.vmap(fn, in_axes=(0, 0) if gather is None else (0, None, 0, 0)),
         donate_argnums=(0,) if donate else (),
         in_shardings=(seeds, seeds) if gather is None else (seeds, replicated, seeds, seeds),
         out_shardings=seeds,
@@ -348,7 +349,8 @@ def make_eval_step(
 ):
     """Jitted, seed-vmapped `eval(state, batch)` or `eval(state, dataset, episode, t)`.
 
-    Leaves (S, B, ...) in, predictions (S, B, ...) out (see `build_eval_step`).
+    Leaves (S, B, ...) in, predictions (S, B, ...) out (see `build_eval_step`); devices as in
+    `make_train_step`.
     """
     fn = _with_inputs(build_eval_step(model_cfg), gather, 1, carries_state=False)
     return _jit_over_seeds(fn, num_seeds, gather, donate=False, devices=devices)

@@ -1,0 +1,140 @@
+"""Training-step speed and memory of the ViTacPhys predictor, on a synthetic batch.
+
+For every combination of seeds S and compute dtype: the jitted, donated, seed-vmapped train step
+(GradNorm included) of the chosen preset on a device-resident random batch of B windows per seed.
+Reports windows/s (S * B / median step time), the median step time over --steps steps after
+--warmup, peak device memory (GPU: device.memory_stats(); the CPU backend reports none, so the
+process's peak resident memory is shown instead), FLOPs per window from XLA's cost analysis of the
+compiled step, and the achieved fraction of a bf16 peak (--peak-tflops, 990 for an H100 SXM, dense).
+
+    python benchmarks/train_step.py --preset paper --batch 32 --seeds 1,3 --dtypes float32,bfloat16
+    python benchmarks/train_step.py --preset cpu --batch 32 --steps 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import os
+import resource
+import statistics
+import sys
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vitacphys_jax import train
+from vitacphys_jax.batch_spec import random_batch
+from vitacphys_jax.config import model_preset, train_preset
+from vitacphys_jax.normalization import StiffnessNormalizer
+
+
+def _flops(compiled) -> float:
+    cost = compiled.cost_analysis()
+    if isinstance(cost, (list, tuple)):  # older JAX: one dict per computation
+        cost = cost[0]
+    return float(cost.get("flops", float("nan"))) if cost else float("nan")
+
+
+def _peak_memory(device) -> tuple[float, str]:
+    stats = device.memory_stats() if hasattr(device, "memory_stats") else None
+    if stats and "peak_bytes_in_use" in stats:
+        return stats["peak_bytes_in_use"] / 2**30, "device peak"
+    # ru_maxrss is in KiB on Linux: the process's peak, over every configuration run so far.
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, "host RSS peak"
+
+
+def bench(preset: str, num_seeds: int, dtype: str, batch: int, steps: int, warmup: int,
+          overrides: dict, peak_tflops: float) -> dict:
+    model_cfg = model_preset(preset, **{**overrides, "compute_dtype": dtype})
+    train_cfg = train_preset(preset, batch_size=batch, num_seeds=num_seeds)
+    keys = jax.random.split(jax.random.key(0), num_seeds)
+    norms = StiffnessNormalizer(jnp.zeros(num_seeds), jnp.ones(num_seeds))
+    states = train.init_train_states(model_cfg, train_cfg, keys, norms, steps_per_epoch=1000)
+    batches = [random_batch(s, model_cfg, batch) for s in range(num_seeds)]
+    batch_s = jax.tree.map(lambda *xs: jnp.stack(xs), *batches)
+    step = train.make_train_step(model_cfg, train_cfg, num_seeds=num_seeds, steps_per_epoch=1000)
+    t0 = time.perf_counter()
+    compiled = step.lower(states, batch_s).compile()
+    compile_s = time.perf_counter() - t0
+    flops = _flops(compiled)
+    for _ in range(warmup):
+        states, metrics = step(states, batch_s)
+    jax.block_until_ready((states, metrics))
+    times = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        states, metrics = step(states, batch_s)
+        jax.block_until_ready(metrics)
+        times.append(time.perf_counter() - t0)
+    train.check_finite(metrics)
+    median = statistics.median(times)
+    windows = num_seeds * batch
+    memory, memory_kind = _peak_memory(jax.devices()[0])
+    return {
+        "preset": preset, "seeds": num_seeds, "dtype": dtype, "batch": batch,
+        "step_ms": 1e3 * median, "windows_per_s": windows / median,
+        "gflop_per_window": flops / windows / 1e9, "tflops": flops / median / 1e12,
+        "peak_fraction": flops / median / (peak_tflops * 1e12),
+        "memory_gib": memory, "memory_kind": memory_kind, "compile_s": compile_s,
+        "steps": steps, "overrides": overrides,
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--preset", default="paper", choices=("paper", "cpu", "tiny"))
+    parser.add_argument("--batch", type=int, default=32, help="windows per step and seed")
+    parser.add_argument("--seeds", default="1,3", help="comma-separated seed counts")
+    parser.add_argument("--dtypes", default="float32,bfloat16")
+    parser.add_argument("--steps", type=int, default=30, help="timed steps (median reported)")
+    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="override a ModelConfig field, e.g. --set text_dim=384 "
+                             "--set resnet_widths=(8,16,32,64)")
+    parser.add_argument("--peak-tflops", type=float, default=990.0,
+                        help="bf16 dense peak of the card (H100 SXM: 990)")
+    parser.add_argument("--json", default=None, help="also write the results to this JSON file")
+    args = parser.parse_args(argv)
+
+    device = jax.devices()[0]
+    print(f"device: {device.platform} {device.device_kind} x{jax.device_count()}  "
+          f"(jax {jax.__version__})", flush=True)
+    overrides = {}
+    for item in args.set:
+        field, _, value = item.partition("=")
+        try:
+            overrides[field] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            overrides[field] = value
+    rows = []
+    for num_seeds in [int(s) for s in args.seeds.split(",")]:
+        for dtype in args.dtypes.split(","):
+            row = bench(args.preset, num_seeds, dtype, args.batch, args.steps, args.warmup,
+                        overrides, args.peak_tflops)
+            rows.append(row)
+            print(f"  done S={num_seeds} {dtype}: {row['step_ms']:.1f} ms/step", flush=True)
+
+    header = (f"{'preset':<6} {'S':>2} {'dtype':<9} {'B':>3} {'step ms':>9} {'windows/s':>10} "
+              f"{'GFLOP/win':>10} {'TFLOP/s':>8} {'of peak':>8} {'memory GiB':>17} {'compile s':>9}")
+    print(header)
+    for r in rows:
+        print(f"{r['preset']:<6} {r['seeds']:>2} {r['dtype']:<9} {r['batch']:>3} "
+              f"{r['step_ms']:>9.1f} {r['windows_per_s']:>10.1f} {r['gflop_per_window']:>10.1f} "
+              f"{r['tflops']:>8.3f} {100 * r['peak_fraction']:>7.2f}% "
+              f"{r['memory_gib']:>6.2f} {r['memory_kind']:>10} {r['compile_s']:>9.1f}")
+    if args.json:
+        folder = os.path.dirname(os.path.abspath(args.json))
+        with tempfile.NamedTemporaryFile("w", dir=folder, delete=False, suffix=".tmp") as f:
+            json.dump({"device": f"{device.platform} {device.device_kind}", "rows": rows}, f,
+                      indent=1)
+        os.replace(f.name, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
