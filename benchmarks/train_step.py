@@ -25,12 +25,12 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from vitacphys_jax import train
 from vitacphys_jax.batch_spec import random_batch
 from vitacphys_jax.config import model_preset, train_preset
 from vitacphys_jax.normalization import StiffnessNormalizer
+from vitacphys_jax.sharding import seed_mesh
 
 
 def _flops(compiled) -> float:
@@ -48,8 +48,17 @@ def _peak_memory(device) -> tuple[float, str]:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, "host RSS peak"
 
 
-def bench(preset: str, num_seeds: int, dtype: str, batch: int, steps: int, warmup: int,
-          overrides: dict, peak_tflops: float) -> dict:
+def bench(
+    preset: str,
+    num_seeds: int,
+    dtype: str,
+    batch: int,
+    steps: int,
+    warmup: int,
+    overrides: dict,
+    peak_tflops: float,
+    seed_loop: str = "auto",
+) -> dict:
     model_cfg = model_preset(preset, **{**overrides, "compute_dtype": dtype})
     train_cfg = train_preset(preset, batch_size=batch, num_seeds=num_seeds)
     keys = jax.random.split(jax.random.key(0), num_seeds)
@@ -57,7 +66,9 @@ def bench(preset: str, num_seeds: int, dtype: str, batch: int, steps: int, warmu
     states = train.init_train_states(model_cfg, train_cfg, keys, norms, steps_per_epoch=1000)
     batches = [random_batch(s, model_cfg, batch) for s in range(num_seeds)]
     batch_s = jax.tree.map(lambda *xs: jnp.stack(xs), *batches)
-    step = train.make_train_step(model_cfg, train_cfg, num_seeds=num_seeds, steps_per_epoch=1000)
+    step = train.make_train_step(
+        model_cfg, train_cfg, num_seeds=num_seeds, steps_per_epoch=1000, seed_loop=seed_loop
+    )
     t0 = time.perf_counter()
     compiled = step.lower(states, batch_s).compile()
     compile_s = time.perf_counter() - t0
@@ -76,12 +87,21 @@ def bench(preset: str, num_seeds: int, dtype: str, batch: int, steps: int, warmu
     windows = num_seeds * batch
     memory, memory_kind = _peak_memory(jax.devices()[0])
     return {
-        "preset": preset, "seeds": num_seeds, "dtype": dtype, "batch": batch,
-        "step_ms": 1e3 * median, "windows_per_s": windows / median,
-        "gflop_per_window": flops / windows / 1e9, "tflops": flops / median / 1e12,
+        "preset": preset,
+        "seeds": num_seeds,
+        "dtype": dtype,
+        "batch": batch,
+        "step_ms": 1e3 * median,
+        "windows_per_s": windows / median,
+        "gflop_per_window": flops / windows / 1e9,
+        "tflops": flops / median / 1e12,
         "peak_fraction": flops / median / (peak_tflops * 1e12),
-        "memory_gib": memory, "memory_kind": memory_kind, "compile_s": compile_s,
-        "steps": steps, "overrides": overrides,
+        "memory_gib": memory,
+        "memory_kind": memory_kind,
+        "compile_s": compile_s,
+        "steps": steps,
+        "overrides": overrides,
+        "seed_loop": train.resolve_seed_loop(seed_loop, seed_mesh(num_seeds)),
     }
 
 
@@ -93,17 +113,36 @@ def main(argv=None) -> int:
     parser.add_argument("--dtypes", default="float32,bfloat16")
     parser.add_argument("--steps", type=int, default=30, help="timed steps (median reported)")
     parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                        help="override a ModelConfig field, e.g. --set text_dim=384 "
-                             "--set resnet_widths=(8,16,32,64)")
-    parser.add_argument("--peak-tflops", type=float, default=990.0,
-                        help="bf16 dense peak of the card (H100 SXM: 990)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a ModelConfig field, e.g. --set text_dim=384 "
+        "--set resnet_widths=(8,16,32,64)",
+    )
+    parser.add_argument(
+        "--seed-loop",
+        default="auto",
+        choices=train.SEED_LOOPS,
+        help="vmap the step over seeds, unroll it into S copies, or auto (unroll on one CPU "
+        "device, else vmap)",
+    )
+    parser.add_argument(
+        "--peak-tflops",
+        type=float,
+        default=990.0,
+        help="bf16 dense peak of the card (H100 SXM: 990)",
+    )
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
     args = parser.parse_args(argv)
 
     device = jax.devices()[0]
-    print(f"device: {device.platform} {device.device_kind} x{jax.device_count()}  "
-          f"(jax {jax.__version__})", flush=True)
+    print(
+        f"device: {device.platform} {device.device_kind} x{jax.device_count()}  "
+        f"(jax {jax.__version__})",
+        flush=True,
+    )
     overrides = {}
     for item in args.set:
         field, _, value = item.partition("=")
@@ -114,24 +153,38 @@ def main(argv=None) -> int:
     rows = []
     for num_seeds in [int(s) for s in args.seeds.split(",")]:
         for dtype in args.dtypes.split(","):
-            row = bench(args.preset, num_seeds, dtype, args.batch, args.steps, args.warmup,
-                        overrides, args.peak_tflops)
+            row = bench(
+                args.preset,
+                num_seeds,
+                dtype,
+                args.batch,
+                args.steps,
+                args.warmup,
+                overrides,
+                args.peak_tflops,
+                args.seed_loop,
+            )
             rows.append(row)
             print(f"  done S={num_seeds} {dtype}: {row['step_ms']:.1f} ms/step", flush=True)
 
-    header = (f"{'preset':<6} {'S':>2} {'dtype':<9} {'B':>3} {'step ms':>9} {'windows/s':>10} "
-              f"{'GFLOP/win':>10} {'TFLOP/s':>8} {'of peak':>8} {'memory GiB':>17} {'compile s':>9}")
+    header = (
+        f"{'preset':<6} {'loop':<6} {'S':>2} {'dtype':<9} {'B':>3} {'step ms':>9} {'windows/s':>10} "
+        f"{'GFLOP/win':>10} {'TFLOP/s':>8} {'of peak':>8} {'memory GiB':>17} {'compile s':>9}"
+    )
     print(header)
     for r in rows:
-        print(f"{r['preset']:<6} {r['seeds']:>2} {r['dtype']:<9} {r['batch']:>3} "
-              f"{r['step_ms']:>9.1f} {r['windows_per_s']:>10.1f} {r['gflop_per_window']:>10.1f} "
-              f"{r['tflops']:>8.3f} {100 * r['peak_fraction']:>7.2f}% "
-              f"{r['memory_gib']:>6.2f} {r['memory_kind']:>10} {r['compile_s']:>9.1f}")
+        print(
+            f"{r['preset']:<6} {r['seed_loop']:<6} {r['seeds']:>2} {r['dtype']:<9} {r['batch']:>3} "
+            f"{r['step_ms']:>9.1f} {r['windows_per_s']:>10.1f} {r['gflop_per_window']:>10.3g} "
+            f"{r['tflops']:>8.3g} {100 * r['peak_fraction']:>7.3g}% "
+            f"{r['memory_gib']:>6.2f} {r['memory_kind']:>10} {r['compile_s']:>9.1f}"
+        )
     if args.json:
         folder = os.path.dirname(os.path.abspath(args.json))
         with tempfile.NamedTemporaryFile("w", dir=folder, delete=False, suffix=".tmp") as f:
-            json.dump({"device": f"{device.platform} {device.device_kind}", "rows": rows}, f,
-                      indent=1)
+            json.dump(
+                {"device": f"{device.platform} {device.device_kind}", "rows": rows}, f, indent=1
+            )
         os.replace(f.name, args.json)
     return 0
 

@@ -44,7 +44,9 @@ def _train(state, step, dataset, epochs, manager):
         state, m = step(state, _epoch_batch(dataset, epoch))
         train.check_finite(m)
         metrics.append(_host(m))
-        save_checkpoint(manager, epoch + 1, state, {"epoch": epoch + 1, "loss": float(m["loss"][0, -1])})
+        save_checkpoint(
+            manager, epoch + 1, state, {"epoch": epoch + 1, "loss": float(m["loss"][0, -1])}
+        )
     return state, metrics
 
 

@@ -34,8 +34,15 @@ def test_paper_preset_is_the_paper():
 
 @pytest.mark.parametrize(
     "field, value",
-    [("ablation", "no_audio"), ("head", "softmax"), ("compute_dtype", "float16"),
-     ("input_downscale", 3), ("num_heads", 7), ("resnet_blocks", (2, 2)), ("stream_dim", 0)],
+    [
+        ("ablation", "no_audio"),
+        ("head", "softmax"),
+        ("compute_dtype", "float16"),
+        ("input_downscale", 3),
+        ("num_heads", 7),
+        ("resnet_blocks", (2, 2)),
+        ("stream_dim", 0),
+    ],
 )
 def test_model_config_rejects(field, value):
     with pytest.raises(ValueError, match=field.split("_")[0]):
@@ -44,8 +51,13 @@ def test_model_config_rejects(field, value):
 
 @pytest.mark.parametrize(
     "field, value",
-    [("task_weighting", "uncertainty"), ("learning_rate", 0.0), ("lr_schedule", "step"),
-     ("manual_weights", (1.0, 1.0)), ("batch_size", 0)],
+    [
+        ("task_weighting", "uncertainty"),
+        ("learning_rate", 0.0),
+        ("lr_schedule", "step"),
+        ("manual_weights", (1.0, 1.0)),
+        ("batch_size", 0),
+    ],
 )
 def test_train_config_rejects(field, value):
     with pytest.raises(ValueError, match=field):
@@ -54,8 +66,14 @@ def test_train_config_rejects(field, value):
 
 def test_ablation_streams():
     expect = {
-        "none": 4, "no_tactile_content": 3, "no_visual_content": 3, "no_visual_flow": 3,
-        "no_tactile_flow": 3, "no_flow": 2, "text_only": 0, "no_text": 4,
+        "none": 4,
+        "no_tactile_content": 3,
+        "no_visual_content": 3,
+        "no_visual_flow": 3,
+        "no_tactile_flow": 3,
+        "no_flow": 2,
+        "text_only": 0,
+        "no_text": 4,
     }
     for ablation in ABLATIONS:
         cfg = model_preset("tiny", ablation=ablation)

@@ -31,7 +31,7 @@ def test_downscale_is_block_average():
     want = np.zeros((2, 3, 3, 2, 2), np.float32)
     for i in range(3):
         for j in range(2):
-            want[:, :, i, j] = x[:, :, 2 * i:2 * i + 2, 2 * j:2 * j + 2].mean(axis=(2, 3))
+            want[:, :, i, j] = x[:, :, 2 * i : 2 * i + 2, 2 * j : 2 * j + 2].mean(axis=(2, 3))
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
 
 

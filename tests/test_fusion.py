@@ -1,7 +1,6 @@
 """Cross-attention and the gated text branch against NumPy implementations of the formulas."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from vitacphys_jax.fusion import CrossAttention, GatedText
@@ -65,7 +64,9 @@ def test_gated_text_matches_the_paper_equation():
     np.testing.assert_allclose(got["gated"], gate * ca, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(got["gate"], gate, rtol=1e-4, atol=1e-6)
     # masked tokens get exactly zero weight, and changing them changes nothing
-    assert np.all(np.asarray(got["attention"])[~np.broadcast_to(mask[:, None, None, :], w.shape)] == 0)
+    assert np.all(
+        np.asarray(got["attention"])[~np.broadcast_to(mask[:, None, None, :], w.shape)] == 0
+    )
     noisy = np.where(mask[:, :, None], text, 100.0 * rng.normal(size=text.shape)).astype(np.float32)
     again = module.apply(variables, noisy, query, mask, method=run)
     np.testing.assert_allclose(again["gated"], got["gated"], rtol=1e-6, atol=1e-6)

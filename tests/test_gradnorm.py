@@ -80,7 +80,7 @@ def _jax_run(flat: bool):
         losses = losses_fn(params)
         jac = jax.jacrev(losses_fn)(params)  # leaves (2, ...): per-task gradients
         w = state.weights
-        grads = jax.tree.map(lambda g: jnp.tensordot(w, g, axes=1), jac)
+        grads = jax.tree.map(lambda g, w=w: jnp.tensordot(w, g, axes=1), jac)
         params = jax.tree.map(lambda p, g: p - LR_NET * g, params, grads)
         task_grads = jac["shared"].reshape(2, -1) if flat else {"W": jac["shared"]}
         w, state = transform.update(state, task_grads=task_grads, task_losses=losses)

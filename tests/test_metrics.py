@@ -73,8 +73,13 @@ def test_table_row_composes_the_paper_metrics(data):
     weight = np.ones(len(episode))
     weight[-10:] = 0.0  # padding windows are dropped
     keep = weight > 0
-    labels = {"mass_class": y_true, "friction_class": y_pred[::-1].copy(), "stiffness": k_true,
-              "episode": episode, "weight": weight}
+    labels = {
+        "mass_class": y_true,
+        "friction_class": y_pred[::-1].copy(),
+        "stiffness": k_true,
+        "episode": episode,
+        "weight": weight,
+    }
     preds = {"mass_class": y_pred, "friction_class": y_true[::-1].copy(), "stiffness": k_pred}
     row = metrics.table_row(preds, labels)
     assert tuple(row) == metrics.TABLE_COLUMNS

@@ -9,7 +9,7 @@ from vitacphys_jax import ordinal
 
 
 def _np_probs(eta, theta, scale):
-    sig = lambda x: 1.0 / (1.0 + np.exp(-x))  # noqa: E731
+    sig = lambda x: 1.0 / (1.0 + np.exp(-x))
     p0 = sig(scale * (theta[0] - eta))
     p1 = sig(scale * (theta[1] - eta)) - p0
     return np.stack([p0, p1, 1.0 - sig(scale * (theta[1] - eta))], axis=-1)
@@ -37,7 +37,8 @@ def test_nll_hand_worked():
     labels = jnp.array([1, 2, 0])
     per_window = [0.4538957369, 0.2014132780, 0.0485873516]
     np.testing.assert_allclose(
-        ordinal.class_probs(scores[:1], cut)[0], [0.1824255238, 0.6351489524, 0.1824255238],
+        ordinal.class_probs(scores[:1], cut)[0],
+        [0.1824255238, 0.6351489524, 0.1824255238],
         rtol=1e-5,
     )
     np.testing.assert_allclose(ordinal.nll(scores, cut, labels), np.mean(per_window), rtol=1e-5)
@@ -51,7 +52,9 @@ def test_nll_is_finite_far_in_the_tails():
     # eta = 10, cutpoints (-0.5, 0.3), label 0: -log sigmoid(15 (-0.5 - 10)) = 157.5 + log1p(e^-157.5)
     # (a naive float32 sigmoid underflows to 0 and gives inf).
     cut = jnp.array([-0.5, 0.3])
-    np.testing.assert_allclose(ordinal.nll(jnp.array([10.0]), cut, jnp.array([0])), 157.5, rtol=1e-6)
+    np.testing.assert_allclose(
+        ordinal.nll(jnp.array([10.0]), cut, jnp.array([0])), 157.5, rtol=1e-6
+    )
     # Middle class far away: log pi(1) = log(sigmoid(b) - sigmoid(a)) stays finite.
     val = ordinal.nll(jnp.array([-10.0]), cut, jnp.array([1]))
     # a = 15 (-0.5 + 10) = 142.5, b = 15 (0.3 + 10) = 154.5:
@@ -101,4 +104,6 @@ def test_ce_nll_matches_numpy_log_softmax():
     labels = rng.integers(0, 3, size=10)
     log_p = logits - np.log(np.exp(logits).sum(axis=1, keepdims=True))
     want = -np.mean(log_p[np.arange(10), labels])
-    np.testing.assert_allclose(ordinal.ce_nll(jnp.asarray(logits), jnp.asarray(labels)), want, rtol=1e-5)
+    np.testing.assert_allclose(
+        ordinal.ce_nll(jnp.asarray(logits), jnp.asarray(labels)), want, rtol=1e-5
+    )

@@ -33,9 +33,13 @@ def test_every_output_shape(head):
     chex.assert_shape(outputs["stiffness"], (B,))
     assert all(x.dtype == jnp.float32 for x in outputs.values())
     want_aux = {
-        "visual_features": (B, 14, d), "tactile_features": (B, 14, d),
-        "vt_attention": (B, h, 14, 14), "tv_attention": (B, h, 14, 14), "f_vt": (B, 2 * d),
-        "text_attention": (B, cfg.text_heads, 1, 257), "text_gate": (B, p),
+        "visual_features": (B, 14, d),
+        "tactile_features": (B, 14, d),
+        "vt_attention": (B, h, 14, 14),
+        "tv_attention": (B, h, 14, 14),
+        "f_vt": (B, 2 * d),
+        "text_attention": (B, cfg.text_heads, 1, 257),
+        "text_gate": (B, p),
         "f_fused": (B, 2 * d + p),
     }
     if head == "ordinal":
@@ -48,7 +52,8 @@ def _streams(tree):
     """{"visual_content", ...}: the streams with at least one leaf in a params / stats tree."""
     paths = traverse_util.flatten_dict(tree)
     return {
-        f"{k[0]}_{k[1]}" for k in paths
+        f"{k[0]}_{k[1]}"
+        for k in paths
         if k[0] in ("visual", "tactile") and k[1] in ("content", "motion")
     }
 
@@ -57,13 +62,19 @@ def _streams(tree):
 def test_ablation_removes_its_stream(ablation):
     cfg = model_preset("tiny", ablation=ablation)
     removed = {
-        "no_tactile_content": {"tactile_content"}, "no_visual_content": {"visual_content"},
-        "no_visual_flow": {"visual_motion"}, "no_tactile_flow": {"tactile_motion"},
+        "no_tactile_content": {"tactile_content"},
+        "no_visual_content": {"visual_content"},
+        "no_visual_flow": {"visual_motion"},
+        "no_tactile_flow": {"tactile_motion"},
         "no_flow": {"visual_motion", "tactile_motion"},
         "text_only": {"visual_content", "visual_motion", "tactile_content", "tactile_motion"},
     }.get(ablation, set())
-    reads = {"visual_content": "rgb", "visual_motion": "rgb_flow", "tactile_content": "tactile",
-             "tactile_motion": "tactile_flow"}
+    reads = {
+        "visual_content": "rgb",
+        "visual_motion": "rgb_flow",
+        "tactile_content": "tactile",
+        "tactile_motion": "tactile_flow",
+    }
     # the removed streams' inputs are not even needed
     drop = {reads[s] for s in removed} | ({"text", "text_mask"} if ablation == "no_text" else set())
     variables, outputs, aux = _abstract(cfg, drop=drop)

@@ -19,6 +19,9 @@ from vitacphys_jax.losses import TASKS, task_losses
 from vitacphys_jax.normalization import StiffnessNormalizer
 from vitacphys_jax.predictor import ViTacPhys
 
+# Every test here shares one fixture that compiles three training steps (~1 min on 2 cores).
+pytestmark = pytest.mark.slow
+
 MODEL = model_preset("tiny")
 TRAIN = train_preset("tiny")
 S, B, K, POOL = 3, 4, 3, 10
@@ -46,7 +49,9 @@ def run_vmapped():
     """S seeds, K steps of the jitted gather-fused step; returns (states, step fn, metrics (S, K))."""
     dataset, keys, norms, episodes, ts = _setup()
     states = train.init_train_states(MODEL, TRAIN, keys, norms)
-    step = train.make_train_step(MODEL, TRAIN, num_seeds=S, gather=counting_gather)
+    step = train.make_train_step(
+        MODEL, TRAIN, num_seeds=S, gather=counting_gather, seed_loop="vmap"
+    )
     history = []
     for k in range(K):
         states, metrics = step(states, dataset, episodes[:, k], ts[:, k])
@@ -65,9 +70,13 @@ def runs():
         dataset, keys, norms, episodes, ts = _setup()
         out = {}
         states, step, metrics = run_vmapped()
-        out["vmapped"] = {"params": _host(states.params), "batch_stats": _host(states.batch_stats),
-                          "weights": np.asarray(states.weighting.weights),
-                          "step": np.asarray(states.step), "metrics": metrics}
+        out["vmapped"] = {
+            "params": _host(states.params),
+            "batch_stats": _host(states.batch_stats),
+            "weights": np.asarray(states.weighting.weights),
+            "step": np.asarray(states.step),
+            "metrics": metrics,
+        }
         # A poisoned dataset of the same shapes: no retrace, and the NaN is located.
         bad = dict(dataset, stiffness=-jnp.ones_like(dataset["stiffness"]))
         _, out["nan_metrics"] = step(states, bad, episodes[:, 0], ts[:, 0])
@@ -76,11 +85,11 @@ def runs():
         single_step = train.make_train_step(MODEL, TRAIN, num_seeds=1, num_steps=K)
         out["single"] = []
         for i in range(S):
-            norm_i = StiffnessNormalizer(norms.mu[i:i + 1], norms.sigma[i:i + 1])
-            state = train.init_train_states(MODEL, TRAIN, keys[i:i + 1], norm_i)
+            norm_i = StiffnessNormalizer(norms.mu[i : i + 1], norms.sigma[i : i + 1])
+            state = train.init_train_states(MODEL, TRAIN, keys[i : i + 1], norm_i)
             if i == 0:
                 out["initial0"] = jax.tree.map(lambda x: x[0], state)
-            batches = jax.tree.map(lambda x: x[episodes[i]][None], dataset)  # (1, K, B, ...)
+            batches = jax.tree.map(lambda x, e=episodes[i]: x[e][None], dataset)  # (1, K, B, ...)
             batches["t"] = ts[i][None]
             state, metrics = single_step(state, batches)
             out["single"].append((state, _host(metrics)))
@@ -91,12 +100,12 @@ def runs():
 
 def test_vmapped_seeds_equal_single_seed_runs(runs):
     vm = runs["vmapped"]
+    tol = {"rtol": 2e-4, "atol": 2e-6}
     for i, (state, metrics) in enumerate(runs["single"]):
-        tol = dict(rtol=2e-4, atol=2e-6)
-        jax.tree.map(lambda a, b: np.testing.assert_allclose(a[i], b[0], **tol),
-                     vm["params"], _host(state.params))
-        jax.tree.map(lambda a, b: np.testing.assert_allclose(a[i], b[0], **tol),
-                     vm["batch_stats"], _host(state.batch_stats))
+        for name in ("params", "batch_stats"):
+            got = traverse_util.flatten_dict(_host(getattr(state, name)))
+            for path, value in traverse_util.flatten_dict(vm[name]).items():
+                np.testing.assert_allclose(value[i], got[path][0], **tol, err_msg=str(path))
         np.testing.assert_allclose(vm["weights"][i], np.asarray(state.weighting.weights[0]), **tol)
         for name in ["loss", "grad_norm"] + [f"loss/{t}" for t in TASKS]:
             np.testing.assert_allclose(vm["metrics"][name][i], metrics[name][0], **tol)
@@ -127,8 +136,11 @@ def test_step_gradients_equal_plain_autodiff(runs):
 
         def losses(params):
             (outputs, aux), _ = model.apply(
-                {"params": params, "batch_stats": state.batch_stats}, batch, True,
-                mutable=["batch_stats"], rngs={"dropout": key},
+                {"params": params, "batch_stats": state.batch_stats},
+                batch,
+                True,
+                mutable=["batch_stats"],
+                rngs={"dropout": key},
             )
             return task_losses(outputs, aux, batch, state.normalizer, MODEL)
 
@@ -136,18 +148,24 @@ def test_step_gradients_equal_plain_autodiff(runs):
         w = state.weighting.weights
         full = jax.tree.map(lambda g: jnp.tensordot(w, g, axes=1), jac)
         shared = traverse_util.flatten_dict(train.shared_params(jac))
-        assert {k[:2] for k in shared} == {("vt_attention", "out"), ("tv_attention", "out"),
-                                           ("text", "attention"), ("text", "gate")}
+        assert {k[:2] for k in shared} == {
+            ("vt_attention", "out"),
+            ("tv_attention", "out"),
+            ("text", "attention"),
+            ("text", "gate"),
+        }
         norms = jnp.sqrt(sum(jnp.sum(x.reshape(3, -1) ** 2, axis=1) for x in shared.values()))
         return losses(state.params), optax.tree.norm(full), norms
 
     with jax.numpy_rank_promotion("raise"):
         losses, grad_norm, shared_norms = reference(state, batch)
     metrics = runs["single"][0][1]
-    tol = dict(rtol=1e-4, atol=1e-6)
+    tol = {"rtol": 1e-4, "atol": 1e-6}
     for i, task in enumerate(TASKS):
         np.testing.assert_allclose(metrics[f"loss/{task}"][0, 0], losses[i], **tol)
-        np.testing.assert_allclose(metrics[f"shared_grad_norm/{task}"][0, 0], shared_norms[i], **tol)
+        np.testing.assert_allclose(
+            metrics[f"shared_grad_norm/{task}"][0, 0], shared_norms[i], **tol
+        )
     np.testing.assert_allclose(metrics["grad_norm"][0, 0], grad_norm, **tol)
 
 
@@ -156,9 +174,12 @@ def test_nan_loss_is_reported_with_step_seed_and_task(runs):
         train.check_finite(runs["nan_metrics"])
     train.check_finite(runs["vmapped"]["metrics"])  # finite: no error
     # (S, K) metrics: the earliest step wins, then the lowest seed
-    fake = {"step": np.array([[0, 1, 2], [0, 1, 2]]),
-            "loss/mass": np.array([[1.0, 1.0, np.nan], [1.0, np.inf, 1.0]]),
-            "loss/friction": np.ones((2, 3)), "loss": np.ones((2, 3))}
+    fake = {
+        "step": np.array([[0, 1, 2], [0, 1, 2]]),
+        "loss/mass": np.array([[1.0, 1.0, np.nan], [1.0, np.inf, 1.0]]),
+        "loss/friction": np.ones((2, 3)),
+        "loss": np.ones((2, 3)),
+    }
     with pytest.raises(train.NonFiniteLossError, match="mass loss \\(inf\\) at step 1 of seed 1"):
         train.check_finite(fake)
 
@@ -169,7 +190,7 @@ def test_eval_step_predictions(runs):
     dataset, _, norms, episodes, _ = _setup()
     batch = jax.tree.map(lambda x: x[episodes[:, 0]], dataset)  # (S, B, ...)
     with jax.numpy_rank_promotion("raise"):
-        preds = train.make_eval_step(MODEL, num_seeds=S)(stacked, batch)
+        preds = train.make_eval_step(MODEL, num_seeds=S, seed_loop="vmap")(stacked, batch)
     assert preds["mass_class"].shape == (S, B) and preds["mass_class"].dtype == jnp.int32
     assert preds["friction_probs"].shape == (S, B, 3)
     np.testing.assert_allclose(np.sum(preds["mass_probs"], axis=-1), 1.0, rtol=1e-5)

@@ -118,8 +118,15 @@ class ModelConfig:
             _positive_int(f"resnet_widths[{i}]", w)
         for i, b in enumerate(self.resnet_blocks):
             _positive_int(f"resnet_blocks[{i}]", b)
-        for name in ("stream_dim", "model_dim", "num_heads", "text_dim", "text_proj_dim",
-                     "text_heads", "input_downscale"):
+        for name in (
+            "stream_dim",
+            "model_dim",
+            "num_heads",
+            "text_dim",
+            "text_proj_dim",
+            "text_heads",
+            "input_downscale",
+        ):
             _positive_int(name, getattr(self, name))
         if not isinstance(self.head_hidden, int) or self.head_hidden < 0:
             raise ValueError(f"head_hidden must be an int >= 0, got {self.head_hidden!r}")

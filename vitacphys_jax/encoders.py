@@ -28,7 +28,11 @@ class BasicBlock(nn.Module):
     def __call__(self, x_NxHxWxC: jax.Array, train: bool) -> jax.Array:
         conv = functools.partial(nn.Conv, use_bias=False, dtype=self.dtype)
         norm = functools.partial(
-            nn.BatchNorm, use_running_average=not train, momentum=0.9, epsilon=1e-5, dtype=self.dtype
+            nn.BatchNorm,
+            use_running_average=not train,
+            momentum=0.9,
+            epsilon=1e-5,
+            dtype=self.dtype,
         )
         y = conv(self.features, (3, 3), (self.strides, self.strides), padding=((1, 1), (1, 1)))(
             x_NxHxWxC
@@ -61,18 +65,28 @@ class ResNet(nn.Module):
     @nn.compact
     def __call__(self, x_NxHxWxC: jax.Array, train: bool) -> jax.Array:
         x = nn.Conv(
-            self.widths[0], (7, 7), (2, 2), padding=((3, 3), (3, 3)), use_bias=False,
-            dtype=self.dtype, name="stem",
+            self.widths[0],
+            (7, 7),
+            (2, 2),
+            padding=((3, 3), (3, 3)),
+            use_bias=False,
+            dtype=self.dtype,
+            name="stem",
         )(x_NxHxWxC.astype(self.dtype))
         x = nn.BatchNorm(
-            use_running_average=not train, momentum=0.9, epsilon=1e-5, dtype=self.dtype,
+            use_running_average=not train,
+            momentum=0.9,
+            epsilon=1e-5,
+            dtype=self.dtype,
             name="stem_norm",
         )(x)
         x = nn.max_pool(nn.relu(x), (3, 3), (2, 2), padding=((1, 1), (1, 1)))
         for stage, (width, num_blocks) in enumerate(zip(self.widths, self.blocks)):
             for block in range(num_blocks):
                 strides = 2 if stage > 0 and block == 0 else 1
-                x = BasicBlock(width, strides, self.dtype, name=f"stage{stage}_block{block}")(x, train)
+                x = BasicBlock(width, strides, self.dtype, name=f"stage{stage}_block{block}")(
+                    x, train
+                )
         return jnp.mean(x.astype(jnp.float32), axis=(1, 2))
 
 

@@ -63,9 +63,10 @@ class CrossAttention(nn.Module):
         """
         q_BxQxHxK = self.query(q_BxQxD.astype(self.dtype))
         scale = 1.0 / math.sqrt(q_BxQxHxK.shape[-1])
-        logits_BxHxQxL = jnp.einsum(
-            "bqhk,blhk->bhql", q_BxQxHxK, k_BxLxHxK, preferred_element_type=jnp.float32
-        ) * scale
+        logits_BxHxQxL = (
+            jnp.einsum("bqhk,blhk->bhql", q_BxQxHxK, k_BxLxHxK, preferred_element_type=jnp.float32)
+            * scale
+        )
         if mask_BxL is not None:
             logits_BxHxQxL = jnp.where(
                 mask_BxL[:, None, None, :], logits_BxHxQxL, jnp.finfo(jnp.float32).min

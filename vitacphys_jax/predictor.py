@@ -118,10 +118,14 @@ class ViTacPhys(nn.Module):
         cfg = self.config
         dtype = jnp.bfloat16 if cfg.compute_dtype == "bfloat16" else jnp.float32
         streams = cfg.streams
-        encoder = dict(
-            widths=cfg.resnet_widths, blocks=cfg.resnet_blocks, stream_dim=cfg.stream_dim,
-            model_dim=cfg.model_dim, downscale=cfg.input_downscale, dtype=dtype,
-        )
+        encoder = {
+            "widths": cfg.resnet_widths,
+            "blocks": cfg.resnet_blocks,
+            "stream_dim": cfg.stream_dim,
+            "model_dim": cfg.model_dim,
+            "downscale": cfg.input_downscale,
+            "dtype": dtype,
+        }
         if cfg.uses_visual_tactile:
             self.visual = ModalityEncoder(
                 "visual_content" in streams, "visual_motion" in streams, **encoder
@@ -129,10 +133,12 @@ class ViTacPhys(nn.Module):
             self.tactile = ModalityEncoder(
                 "tactile_content" in streams, "tactile_motion" in streams, **encoder
             )
-            attention = dict(
-                num_heads=cfg.num_heads, qkv_features=cfg.model_dim, out_features=cfg.model_dim,
-                dtype=dtype,
-            )
+            attention = {
+                "num_heads": cfg.num_heads,
+                "qkv_features": cfg.model_dim,
+                "out_features": cfg.model_dim,
+                "dtype": dtype,
+            }
             self.vt_attention = CrossAttention(**attention)
             self.tv_attention = CrossAttention(**attention)
         else:
@@ -173,8 +179,9 @@ class ViTacPhys(nn.Module):
             features["text_key"], features["text_value"] = self.text.keys_values(batch["text"])
         return features, aux
 
-    def top(self, features: Mapping[str, jax.Array], text_mask: jax.Array | None,
-            train: bool = False):
+    def top(
+        self, features: Mapping[str, jax.Array], text_mask: jax.Array | None, train: bool = False
+    ):
         """From `trunk`'s features (and the (B, 257) text mask) to (outputs, aux)."""
         cfg = self.config
         aux = {}

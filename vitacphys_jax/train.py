@@ -4,8 +4,9 @@ Single seed (pure, unjitted): `build_train_step(model_cfg, train_cfg)` gives
 `train_step(state, batch) -> (state, metrics)`; `build_eval_step(model_cfg)` gives
 `eval_step(state, batch) -> predictions`. Several seeds: every state and batch leaf gains a leading
 (S,) axis; `make_train_step` / `make_eval_step` return one jitted function that vmaps the step over
-seeds, donates the state, shards seeds over devices (vitacphys_jax.sharding) and optionally fuses a
-window gather `gather(dataset, episode_B, t_B) -> batch` and a `lax.scan` over K steps.
+seeds (or unrolls it, on one CPU device), donates the state, shards seeds over devices
+(vitacphys_jax.sharding) and optionally fuses a window gather `gather(dataset, episode_B, t_B) ->
+batch` and a `lax.scan` over K steps.
 
 The step's gradient: the forward is split into the predictor's `trunk` and `top`
 (vitacphys_jax.predictor). One `jax.vjp` of each gives a backward pass through the trunk, once, and
@@ -31,6 +32,7 @@ from flax import traverse_util
 from vitacphys_jax import ordinal
 from vitacphys_jax.batch_spec import batch_spec
 from vitacphys_jax.config import ModelConfig, TrainConfig
+from vitacphys_jax.gradnorm import per_task_grad_norms
 from vitacphys_jax.losses import TASKS, task_losses
 from vitacphys_jax.normalization import StiffnessNormalizer, denormalize
 from vitacphys_jax.predictor import SHARED_PARAM_PATHS, TOP_PARAM_PATHS, ViTacPhys
@@ -55,9 +57,7 @@ class TrainState:
 
 def _select(tree: Any, paths: tuple[tuple[str, ...], ...], keep: bool) -> dict:
     flat = traverse_util.flatten_dict(tree)
-    picked = {
-        k: v for k, v in flat.items() if any(k[: len(p)] == p for p in paths) == keep
-    }
+    picked = {k: v for k, v in flat.items() if any(k[: len(p)] == p for p in paths) == keep}
     return traverse_util.unflatten_dict(picked)
 
 
@@ -86,7 +86,9 @@ def make_optimizer(train_cfg: TrainConfig, steps_per_epoch: int | None = None):
             raise ValueError("lr_schedule='cosine' needs steps_per_epoch")
         lr = optax.cosine_decay_schedule(lr, train_cfg.epochs * steps_per_epoch)
     tx = optax.adamw(
-        lr, eps=train_cfg.adam_eps, weight_decay=train_cfg.weight_decay,
+        lr,
+        eps=train_cfg.adam_eps,
+        weight_decay=train_cfg.weight_decay,
         mask=lambda p: jax.tree.map(lambda x: x.ndim >= 2, p),
     )
     if train_cfg.grad_clip_norm is not None:
@@ -125,9 +127,9 @@ def init_train_state(
 
 @functools.lru_cache(maxsize=16)
 def _jitted_init(model_cfg, train_cfg, steps_per_epoch):
-    return jax.jit(functools.partial(
-        init_train_state, model_cfg, train_cfg, steps_per_epoch=steps_per_epoch
-    ))
+    return jax.jit(
+        functools.partial(init_train_state, model_cfg, train_cfg, steps_per_epoch=steps_per_epoch)
+    )
 
 
 def init_train_states(
@@ -177,18 +179,25 @@ def build_train_step(
     def train_step(state: TrainState, batch: Mapping[str, jax.Array]):
         step_key = jax.random.fold_in(state.key, state.step)
         trunk_params, top_params = split_params(state.params)
-        text_mask = batch["text_mask"] if model_cfg.uses_text else None
 
         def trunk_fn(p):
             (features, _), mutated = model.apply(
-                {"params": p, "batch_stats": state.batch_stats}, batch, True,
-                method=ViTacPhys.trunk, mutable=["batch_stats"],
+                {"params": p, "batch_stats": state.batch_stats},
+                batch,
+                True,
+                method=ViTacPhys.trunk,
+                mutable=["batch_stats"],
             )
             return features, mutated.get("batch_stats", {})
 
         def top_fn(p, features):
+            text_mask = batch["text_mask"] if model_cfg.uses_text else None
             outputs, aux = model.apply(
-                {"params": p}, features, text_mask, True, method=ViTacPhys.top,
+                {"params": p},
+                features,
+                text_mask,
+                True,
+                method=ViTacPhys.top,
                 rngs={"dropout": step_key},
             )
             return task_losses(outputs, aux, batch, state.normalizer, model_cfg)
@@ -205,10 +214,7 @@ def build_train_step(
 
             g_top, g_feat = jax.tree.map(weigh, g_top_T), jax.tree.map(weigh, g_feat_T)
             task_grads = shared_params(g_top_T)
-            shared_norms = jnp.sqrt(
-                sum(jnp.sum(jnp.square(x.reshape(num_tasks, -1)), axis=1)
-                    for x in jax.tree.leaves(task_grads))
-            )
+            shared_norms = per_task_grad_norms(task_grads, num_tasks)
             for i, task in enumerate(TASKS):
                 metrics[f"shared_grad_norm/{task}"] = shared_norms[i]
         else:
@@ -222,15 +228,21 @@ def build_train_step(
             state.weighting, task_grads=task_grads, task_losses=losses_T
         )
         metrics.update(
-            {"step": state.step, "loss": jnp.dot(weights_T, losses_T),
-             "grad_norm": optax.tree.norm(grads)}
+            {
+                "step": state.step,
+                "loss": jnp.dot(weights_T, losses_T),
+                "grad_norm": optax.tree.norm(grads),
+            }
         )
         for i, task in enumerate(TASKS):
             metrics[f"loss/{task}"] = losses_T[i]
             metrics[f"weight/{task}"] = weights_T[i]
         new_state = state.replace(
-            params=params, batch_stats=batch_stats, opt_state=opt_state,
-            weighting=weighting_state, step=state.step + 1,
+            params=params,
+            batch_stats=batch_stats,
+            opt_state=opt_state,
+            weighting=weighting_state,
+            step=state.step + 1,
         )
         return new_state, metrics
 
@@ -274,6 +286,7 @@ def _with_inputs(step: Callable, gather: Gather | None, num_steps: int, carries_
     if gather is None:
         one = step
     else:
+
         def one(state, dataset, episode_B, t_B):
             return step(state, gather(dataset, episode_B, t_B))
 
@@ -292,13 +305,57 @@ def _with_inputs(step: Callable, gather: Gather | None, num_steps: int, carries_
     return scanned
 
 
-def _jit_over_seeds(fn: Callable, num_seeds: int, gather: Gather | None, donate: bool, devices):
-    # vmap, not a loop over seeds: measured on 2 CPU cores, a lax.map over 3 seeds ran ~12x
-    # slower than three separate steps, the vmap (grouped convolutions) ~1.7x slower.
+SEED_LOOPS = ("auto", "vmap", "unroll")
+
+
+def resolve_seed_loop(seed_loop: str, mesh) -> str:
+    """ "vmap" or "unroll" for a mesh: "auto" unrolls on a single CPU device, else vmaps.
+
+    vmap turns convolutions with per-seed kernels into grouped convolutions. On 2 CPU cores the
+    cpu preset's 3-seed step ran 1.75x faster unrolled (S plain copies of the step) than vmapped,
+    for 2.2x the compile time (BENCHMARKS.md); on GPUs and across devices the vmap is the form
+    that shards. A lax.map over seeds is no alternative: on CPU it ran about 12x slower.
+    """
+    if seed_loop not in SEED_LOOPS:
+        raise ValueError(f"seed_loop must be one of {SEED_LOOPS}, got {seed_loop!r}")
+    if seed_loop == "auto":
+        single_cpu = mesh.devices.size == 1 and mesh.devices.flat[0].platform == "cpu"
+        return "unroll" if single_cpu else "vmap"
+    if seed_loop == "unroll" and mesh.devices.size > 1:
+        raise ValueError("seed_loop='unroll' runs on one device; pass devices=[one device]")
+    return seed_loop
+
+
+def _jit_over_seeds(
+    fn: Callable,
+    num_seeds: int,
+    gather: Gather | None,
+    donate: bool,
+    devices,
+    seed_loop: str = "auto",
+):
+    """jit of `fn` over a leading seed axis: vmapped, or unrolled into S copies of the step."""
     mesh = seed_mesh(num_seeds, None if devices is None else list(devices))
     seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
+    in_axes = (0, 0) if gather is None else (0, None, 0, 0)
+    if resolve_seed_loop(seed_loop, mesh) == "vmap":
+        over_seeds = jax.vmap(fn, in_axes=in_axes)
+    else:
+
+        def over_seeds(*args):
+            outs = [
+                fn(
+                    *[
+                        a if ax is None else jax.tree.map(lambda x, i=i: x[i], a)
+                        for a, ax in zip(args, in_axes)
+                    ]
+                )
+                for i in range(num_seeds)
+            ]
+            return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+
     return jax.jit(
-        jax.vmap(fn, in_axes=(0, 0) if gather is None else (0, None, 0, 0)),
+        over_seeds,
         donate_argnums=(0,) if donate else (),
         in_shardings=(seeds, seeds) if gather is None else (seeds, replicated, seeds, seeds),
         out_shardings=seeds,
@@ -314,46 +371,67 @@ def make_train_step(
     gather: Gather | None = None,
     num_steps: int = 1,
     devices: tuple[jax.Device, ...] | None = None,
+    seed_loop: str = "auto",
 ):
-    """Jitted, state-donating, seed-vmapped training step.
+    """Jitted, state-donating training step over a leading seed axis.
 
     Without `gather`: `step(state, batch) -> (state, metrics)` with batch leaves (S, B, ...)
     ((S, K, B, ...) for num_steps=K > 1). With `gather`: `step(state, dataset, episode, t)`, where
     `dataset` is a pytree of device arrays shared by all seeds and episode, t are int32 (S, B)
     ((S, K, B)). Metrics have leaves (S,) ((S, K): one entry per step, so a NaN can be located).
     num_seeds (default train_cfg.num_seeds) and devices (default: all) fix the sharding of the
-    seed axis. Calls with the same arguments return the same function, so nothing recompiles.
+    seed axis. seed_loop: "vmap" (one batched step), "unroll" (S copies of the step, one device
+    only) or "auto" (unroll on a single CPU device, where it is faster; see `resolve_seed_loop`);
+    the results agree to rounding. Calls with the same arguments return the same function, so
+    nothing recompiles.
     """
     if not isinstance(num_steps, int) or num_steps < 1:
         raise ValueError(f"num_steps must be a positive int, got {num_steps!r}")
     return _make_train_step(
-        model_cfg, train_cfg, num_seeds or train_cfg.num_seeds, steps_per_epoch, gather,
-        num_steps, None if devices is None else tuple(devices),
+        model_cfg,
+        train_cfg,
+        num_seeds or train_cfg.num_seeds,
+        steps_per_epoch,
+        gather,
+        num_steps,
+        None if devices is None else tuple(devices),
+        seed_loop,
     )
 
 
 @functools.lru_cache(maxsize=32)
-def _make_train_step(model_cfg, train_cfg, num_seeds, steps_per_epoch, gather, num_steps, devices):
+def _make_train_step(
+    model_cfg, train_cfg, num_seeds, steps_per_epoch, gather, num_steps, devices, seed_loop
+):
     step = build_train_step(model_cfg, train_cfg, steps_per_epoch)
     fn = _with_inputs(step, gather, num_steps, carries_state=True)
-    return _jit_over_seeds(fn, num_seeds, gather, donate=True, devices=devices)
+    return _jit_over_seeds(fn, num_seeds, gather, donate=True, devices=devices, seed_loop=seed_loop)
 
 
-@functools.lru_cache(maxsize=32)
 def make_eval_step(
     model_cfg: ModelConfig,
     *,
     num_seeds: int,
     gather: Gather | None = None,
     devices: tuple[jax.Device, ...] | None = None,
+    seed_loop: str = "auto",
 ):
-    """Jitted, seed-vmapped `eval(state, batch)` or `eval(state, dataset, episode, t)`.
+    """Jitted `eval(state, batch)` or `eval(state, dataset, episode, t)` over the seed axis.
 
-    Leaves (S, B, ...) in, predictions (S, B, ...) out (see `build_eval_step`); devices as in
-    `make_train_step`.
+    Leaves (S, B, ...) in, predictions (S, B, ...) out (see `build_eval_step`); devices and
+    seed_loop as in `make_train_step`, and likewise the same arguments give the same function.
     """
+    return _make_eval_step(
+        model_cfg, num_seeds, gather, None if devices is None else tuple(devices), seed_loop
+    )
+
+
+@functools.lru_cache(maxsize=32)
+def _make_eval_step(model_cfg, num_seeds, gather, devices, seed_loop):
     fn = _with_inputs(build_eval_step(model_cfg), gather, 1, carries_state=False)
-    return _jit_over_seeds(fn, num_seeds, gather, donate=False, devices=devices)
+    return _jit_over_seeds(
+        fn, num_seeds, gather, donate=False, devices=devices, seed_loop=seed_loop
+    )
 
 
 class NonFiniteLossError(FloatingPointError):
