@@ -121,9 +121,9 @@ HUMAN = HandSpec(
     kp_finger=12.0,
     max_torque_thumb=3.6,
     max_torque_finger=1.8,
-    camera_pos=(0.0, -0.085, 0.045),
-    camera_target=(0.0, 0.0, -0.095),
-    camera_fovy=62.0,
+    camera_pos=(0.0, 0.105, -0.012),
+    camera_target=(0.0, 0.0, -0.088),
+    camera_fovy=70.0,
 )
 
 ROBOT = HandSpec(
@@ -145,9 +145,9 @@ ROBOT = HandSpec(
     kp_finger=13.0,
     max_torque_thumb=3.6,
     max_torque_finger=1.8,
-    camera_pos=(0.0, -0.095, 0.050),
-    camera_target=(0.0, 0.0, -0.10),
-    camera_fovy=64.0,
+    camera_pos=(0.0, 0.115, -0.018),
+    camera_target=(0.0, 0.0, -0.094),
+    camera_fovy=72.0,
 )
 
 EMBODIMENTS = {"human": HUMAN, "robot": ROBOT}
@@ -230,11 +230,11 @@ def _finger_xml(spec: HandSpec, f: FingerSpec) -> str:
 
 
 def _camera_xyaxes(pos, target) -> tuple[float, ...]:
-    """MuJoCo camera axes looking from `pos` at `target`, image x roughly along palm +x."""
+    """MuJoCo camera axes looking from `pos` at `target` with the palm's +z up in the image."""
     p, t = np.asarray(pos, float), np.asarray(target, float)
     forward = (t - p) / np.linalg.norm(t - p)
     # Cameras look along their -z; image right is +x of the camera frame.
-    right = np.cross(forward, np.array([0.0, 1.0, 0.0]))
+    right = np.cross(forward, np.array([0.0, 0.0, 1.0]))
     if np.linalg.norm(right) < 1e-6:
         right = np.array([1.0, 0.0, 0.0])
     right /= np.linalg.norm(right)
@@ -257,8 +257,10 @@ def hand_body_xml(spec: HandSpec) -> str:
   <inertial pos="0 0 0.01" mass="0.35" diaginertia="6e-4 6e-4 8e-4"/>
   <geom name="palm" type="{palm_type}" size="{px} {py} {pz}" contype="0" conaffinity="0" group="1"
         rgba="{_fmt(spec.palm_rgba)}"/>
-  <geom name="forearm" type="capsule" size="{0.024 if palm_type == 'ellipsoid' else 0.026} 0.04"
-        pos="0 -0.06 0.055" euler="0.9 0 0" contype="0" conaffinity="0" group="1" rgba="{_fmt(spec.palm_rgba)}"/>
+  <geom name="forearm" type="capsule" size="{0.024 if palm_type == 'ellipsoid' else 0.026} 0.05"
+        pos="0 -0.02 0.07" euler="0.35 0 0" contype="0" conaffinity="0" group="1" rgba="{_fmt(spec.palm_rgba)}"/>
+  <geom name="camera_mount" type="box" size="0.008 0.012 0.006" pos="{_fmt(spec.camera_pos)}"
+        contype="0" conaffinity="0" group="3" rgba="0.1 0.1 0.1 1"/>
   <camera name="wrist_cam" pos="{_fmt(spec.camera_pos)}" xyaxes="{_fmt(xy)}" fovy="{spec.camera_fovy}"/>
   {fingers}
 </body>
