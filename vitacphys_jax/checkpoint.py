@@ -1,7 +1,8 @@
 """Orbax checkpoints of the (seed-stacked) train state, one per epoch, and resume from the latest.
 
-Each checkpoint is an orbax step named by the epoch just finished, holding the state pytree and a
-small JSON metadata dict (e.g. the data-order seed, the metrics so far). Restoring needs a template
+Each checkpoint is an orbax step with an increasing number (the epoch just finished, or the global
+training step when a run also checkpoints mid-epoch), holding the state pytree and a small JSON
+metadata dict (e.g. the epoch, the metrics so far). Restoring needs a template
 state of the same structure (e.g. a freshly initialised one): arrays come back with the template's
 shapes, dtypes and shardings, so a sharded run restores sharded. Saving is synchronous by default,
 because the train step donates the state's buffers right after.
@@ -26,36 +27,39 @@ def checkpoint_manager(
 
 
 def save_checkpoint(
-    manager: ocp.CheckpointManager, epoch: int, state: Any, metadata: dict | None = None
+    manager: ocp.CheckpointManager, number: int, state: Any, metadata: dict | None = None
 ) -> None:
-    """Save `state` (and JSON-serialisable `metadata`) as checkpoint `epoch`; waits for the write."""
+    """Save `state` (and JSON-serialisable `metadata`) as checkpoint `number`; waits for the write.
+
+    Overwrites an existing checkpoint of the same number.
+    """
     args = ocp.args.Composite(
         state=ocp.args.StandardSave(state), metadata=ocp.args.JsonSave(dict(metadata or {}))
     )
-    manager.save(int(epoch), args=args, force=True)
+    manager.save(int(number), args=args, force=True)
     manager.wait_until_finished()
 
 
 def latest_epoch(manager: ocp.CheckpointManager) -> int | None:
-    """The epoch of the newest checkpoint, or None if there is none."""
+    """The number (epoch or step) of the newest checkpoint, or None if there is none."""
     return manager.latest_step()
 
 
 def restore_checkpoint(
-    manager: ocp.CheckpointManager, template: Any, epoch: int | None = None
+    manager: ocp.CheckpointManager, template: Any, number: int | None = None
 ) -> tuple[Any, int, dict] | None:
-    """(state, epoch, metadata) of checkpoint `epoch` (default: the latest), or None if none exist.
+    """(state, number, metadata) of checkpoint `number` (default: the latest), or None if none.
 
     `template` is a state of the saved structure; its arrays fix shapes, dtypes and shardings.
     """
-    if epoch is None:
-        epoch = manager.latest_step()
-        if epoch is None:
+    if number is None:
+        number = manager.latest_step()
+        if number is None:
             return None
     restored = manager.restore(
-        int(epoch),
+        int(number),
         args=ocp.args.Composite(
             state=ocp.args.StandardRestore(template), metadata=ocp.args.JsonRestore()
         ),
     )
-    return restored["state"], int(epoch), dict(restored["metadata"] or {})
+    return restored["state"], int(number), dict(restored["metadata"] or {})
