@@ -1,0 +1,42 @@
+"""Held-out-object protocol (paper Table II, middle row): the main job.
+
+    python experiments/heldout.py            # default dataset, cpu preset on CPU / paper on GPU
+
+Trains 3 seeds at once (each its own object split, initialisation and data order), evaluates
+every window of the held-out test objects, and prints the Table II row (mean +- std) beside the
+paper's. `--ablation`, `--loss`, `--weighting` change one thing, as the paper's Tables III and IV
+do; `--help` lists every option. Outputs go to runs/heldout/ (see experiments/runner.py).
+"""
+
+from __future__ import annotations
+
+import sys
+
+from experiments.cli import ScriptSpec
+from experiments.runner import run_script
+from experiments.variants import single_protocol
+
+SPEC = ScriptSpec(
+    name="heldout",
+    description="Held-out-object protocol (Table II): unseen objects of seen categories",
+    fixed=("protocol",),
+)
+
+
+def rows(options):
+    return (
+        single_protocol(
+            "held_out_object",
+            options.ablation or "none",
+            options.loss or "ordinal",
+            options.weighting or "gradnorm",
+        ),
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_script(SPEC, rows, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,353 @@
+"""Run an experiment script: data, every row's training and evaluation, outputs, printed table.
+
+`run_script(spec, rows_for, argv)` is what each script's `main(argv)` calls. Per run folder
+(`--out`, default runs/<script>):
+
+    config.json                 command, options, dataset (path, manifest sha256), seeds, every
+                                row's configs and fingerprint, versions, device, source revision
+    results.json                every finished row: per-seed test metrics, mean, std, the paper's
+                                row; wall time per phase; complete or not
+    table.md                    the table in the paper's layout, ours beside the paper's
+    label_distributions.png     the dataset's labels with the fixed class boundaries (Fig. 3)
+    phases.json                 wall time per phase of each invocation
+    <row>/ (the run folder itself for one-row scripts)
+        checkpoints/            orbax, one per epoch (and where a time budget stopped)
+        metrics_seed<S>.json    test metrics, split, per-epoch history of seed S
+        predictions_seed<S>.npz every test window's prediction and label
+        training_curves.png
+        row_result.json
+
+Exit codes: 0 done; 1 invalid dataset (the validator's messages are printed); 2 bad options;
+3 (`cli.INCOMPLETE_EXIT_CODE`) stopped early by --time-budget-s, `--resume` continues.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from data_pipeline.dataset_format import DatasetError
+from experiments import plots
+from experiments.cli import INCOMPLETE_EXIT_CODE, Options, ScriptSpec, base_configs, parse_options
+from experiments.data_prep import PreparedData, prepare_data
+from experiments.evaluation import evaluate
+from experiments.outputs import (
+    phases_log,
+    remove_run,
+    results_summary,
+    row_result,
+    summary_text,
+    table_markdown,
+    write_seed_outputs,
+)
+from experiments.paper_reference import reference_row
+from experiments.run_record import (
+    PhaseTimer,
+    device_info,
+    fingerprint,
+    flatten,
+    read_json,
+    source_revision,
+    to_jsonable,
+    utc_now,
+    versions,
+    write_json,
+    write_text,
+)
+from experiments.training import (
+    Controls,
+    RunIncomplete,
+    evaluation_step,
+    place_dataset,
+    plan_epochs,
+    train_seeds,
+)
+from experiments.variants import Variant
+from vitacphys_jax.config import ModelConfig, TrainConfig
+
+DEFAULT_VAL_CAP = 8  # validation windows per episode when training takes every window
+
+
+def log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class RowPlan:
+    variant: Variant
+    model: ModelConfig
+    train: TrainConfig
+    paper: dict | None
+    payload: dict  # what the row's checkpoints depend on
+    fingerprint: str
+    folder: Path
+
+
+def _paper_for(variant: Variant, model: ModelConfig, train: TrainConfig) -> dict | None:
+    ref = reference_row(variant.protocol, model.ablation, model.head, train.task_weighting)
+    if ref is not None and train.task_weighting == "manual" and set(train.manual_weights) != {1.0}:
+        ref = None  # the paper's manual row uses equal weights
+    if ref is None:
+        return None
+    if variant.paper is not None and variant.paper.mean == ref.mean:
+        ref = variant.paper  # same numbers, labelled as in this row's own table
+    return {"table": ref.table, "label": ref.label, "mean": ref.mean, "std": ref.std}
+
+
+def plan_rows(
+    options: Options,
+    rows: tuple[Variant, ...],
+    data: PreparedData,
+    seeds: list[int],
+    out: Path,
+    single: bool,
+) -> list[RowPlan]:
+    base_model, base_train = base_configs(options, data.text_dim)
+    plans = []
+    for v in rows:
+        model = dataclasses.replace(base_model, **v.model_changes())
+        train = dataclasses.replace(base_train, **v.train_changes())
+        payload = {
+            "protocol": v.protocol,
+            "seeds": seeds,
+            "ood": options.ood,
+            "model": dataclasses.asdict(model),
+            "train": dataclasses.asdict(train),
+            "scan_steps": options.scan_steps,
+            "dataset_manifest_sha256": data.manifest_sha256,
+            "flow_key": data.loaded.flow_key,
+            "text": data.text_source,
+        }
+        plans.append(
+            RowPlan(
+                v,
+                model,
+                train,
+                _paper_for(v, model, train),
+                payload,
+                fingerprint(payload),
+                out if single else out / v.key,
+            )
+        )
+    return plans
+
+
+def _check_resume(config_path: Path, plans: list[RowPlan]) -> None:
+    old = read_json(config_path).get("rows", {})
+    for p in plans:
+        before = old.get(p.variant.key)
+        if before is None or before["fingerprint"] == p.fingerprint:
+            continue
+        a, b = flatten(before["payload"]), flatten(to_jsonable(p.payload))
+        diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+        raise ValueError(
+            f"--resume: row {p.variant.key!r} of {config_path.parent} was started with other "
+            f"settings ({', '.join(f'{k}: {a.get(k)!r} -> {b.get(k)!r}' for k in diff[:8])}); "
+            "resume with the original options, or start afresh with --overwrite"
+        )
+
+
+def run_row(
+    p: RowPlan,
+    data: PreparedData,
+    dataset,
+    seeds: list[int],
+    options: Options,
+    controls: Controls,
+    timer: PhaseTimer,
+) -> dict:
+    """Train and test one row for all seeds (resuming where a checkpoint exists)."""
+    result_path = p.folder / "row_result.json"
+    if options.resume and result_path.exists():
+        done = read_json(result_path)
+        if done.get("complete") and done.get("fingerprint") == p.fingerprint:
+            log(f"[{p.variant.key}] already finished: reusing {result_path}")
+            return done
+    splits = [data.loaded.split(p.variant.protocol, s, options.ood) for s in seeds]
+    plan = plan_epochs(data.host, [s.train for s in splits], p.train, options.scan_steps)
+    val_cap = options.val_windows_per_episode
+    if val_cap is None:  # as many as training samples; at most DEFAULT_VAL_CAP when it takes all
+        val_cap = p.train.windows_per_episode or DEFAULT_VAL_CAP
+    if not options.resume:
+        # Only orphans can be here (an existing run is refused or deleted before this point).
+        shutil.rmtree(p.folder / "checkpoints", ignore_errors=True)
+    log(
+        f"[{p.variant.key}] {p.variant.label}: {len(seeds)} seeds x {p.train.epochs} epochs x "
+        f"{plan.steps_per_epoch} steps of {p.train.batch_size} windows "
+        f"(train windows per seed and epoch: {list(plan.windows_per_seed)})"
+    )
+    t0 = time.monotonic()
+    with timer("train"):
+        result = train_seeds(
+            dataset=dataset,
+            host=data.host,
+            seeds=seeds,
+            splits=splits,
+            model_cfg=p.model,
+            train_cfg=p.train,
+            plan=plan,
+            checkpoint_dir=p.folder / "checkpoints",
+            resume=options.resume,
+            fingerprint=p.fingerprint,
+            controls=controls,
+            val_cap=val_cap,
+            eval_batch=options.eval_batch_size,
+            label=f"train {p.variant.key}",
+            log=log,
+        )
+    train_s = time.monotonic() - t0
+    timer.seconds["train: init"] = timer.seconds.get("train: init", 0.0) + result.seconds["init"]
+    timer.seconds["train: first chunk (compile)"] = (
+        timer.seconds.get("train: first chunk (compile)", 0.0) + result.seconds["first chunk"]
+    )
+    t0 = time.monotonic()
+    with timer("test evaluation"):
+        eval_fn = evaluation_step(p.model, len(seeds))
+        rows, preds, stacked = evaluate(
+            eval_fn,
+            result.states,
+            dataset,
+            data.host,
+            [s.test for s in splits],
+            options.eval_batch_size,
+            progress=controls.progress,
+            desc=f"test {p.variant.key}",
+        )
+    test_s = time.monotonic() - t0
+    with timer("outputs"):
+        write_seed_outputs(
+            p.folder,
+            p.variant,
+            seeds,
+            splits,
+            rows,
+            preds,
+            stacked,
+            result.history,
+            data,
+            plan.steps_per_epoch,
+        )
+        plots.training_curves(
+            result.history,
+            p.folder / "training_curves.png",
+            f"{p.variant.label}: {len(seeds)} seeds",
+        )
+        row = row_result(p, seeds, rows, train_s, test_s)
+        write_json(p.folder / "row_result.json", row)
+    return row
+
+
+def run_script(
+    spec: ScriptSpec,
+    rows_for: Callable[[Options], tuple[Variant, ...]],
+    argv: list[str] | None = None,
+) -> int:
+    """Parse argv, run every row, write the outputs, print the table; returns the exit code."""
+    options = parse_options(argv, spec)
+    timer = PhaseTimer()
+    deadline = None if options.time_budget_s is None else timer.start + options.time_budget_s
+    controls = Controls(
+        deadline, options.stop_after_epoch, options.stop_after_steps, options.progress
+    )
+    out = options.out
+    config_path = out / "config.json"
+    if config_path.exists() and not options.resume:
+        if not options.overwrite:
+            log(
+                f"error: {out} already holds a run; pass --resume to continue or reuse it, "
+                "or --overwrite to start over"
+            )
+            return 2
+        remove_run(out)
+    try:
+        rows = rows_for(options)
+    except ValueError as error:
+        log(f"error: {error}")
+        return 2
+    try:
+        data = prepare_data(
+            options.data,
+            timer,
+            describer=options.describer,
+            encoder=options.encoder,
+            flow_processes=options.flow_processes,
+            progress=options.progress,
+            log=log,
+        )
+    except DatasetError as error:
+        where = options.data if options.data is not None else "the default dataset"
+        log(f"error: {where} is not a valid dataset ({len(error.problems)} problem(s)):")
+        for problem in error.problems:
+            log(f"  {problem}")
+        return 1
+    seeds = list(range(options.first_seed, options.first_seed + options.seeds))
+    single = not spec.multi_row
+    try:
+        plans = plan_rows(options, rows, data, seeds, out, single)
+        if options.resume and config_path.exists():
+            _check_resume(config_path, plans)
+    except ValueError as error:
+        log(f"error: {error}")
+        return 2
+    device = device_info()
+    config = {
+        "script": spec.name,
+        "argv": list(options.argv),
+        "options": options,
+        "dataset": data.describe(),
+        "seeds": seeds,
+        "device": device,
+        "versions": versions(),
+        "source": source_revision(),
+        "created": utc_now(),
+        "rows": {
+            p.variant.key: {
+                "label": p.variant.label,
+                "payload": p.payload,
+                "fingerprint": p.fingerprint,
+            }
+            for p in plans
+        },
+    }
+    if options.resume and config_path.exists():
+        old = read_json(config_path)
+        config["created"] = old.get("created", config["created"])
+        config["invocations"] = old.get("invocations", [])
+    config.setdefault("invocations", []).append(
+        {"argv": list(options.argv), "at": utc_now(), "device": device["label"]}
+    )
+    write_json(config_path, config)
+    with timer("outputs"):
+        plots.label_distributions(
+            data.loaded.objects,
+            data.loaded.ontology,
+            out / "label_distributions.png",
+            f"{data.kind} dataset: label distributions, fixed boundaries",
+        )
+    dataset = place_dataset(data.loaded.windows, len(seeds))
+    rows_done: list[dict] = []
+    try:
+        for p in plans:
+            rows_done.append(run_row(p, data, dataset, seeds, options, controls, timer))
+    except RunIncomplete as stop:
+        results = results_summary(spec, options, data, rows_done, timer, False, device, str(stop))
+        write_json(out / "results.json", results)
+        write_json(out / "phases.json", phases_log(out, timer))
+        log(
+            f"run incomplete: {stop} (row {p.variant.key!r}, epoch {stop.epoch + 1}, "
+            f"step {stop.step}). Checkpoints are in {p.folder / 'checkpoints'}; run the same "
+            "command with --resume to continue."
+        )
+        return INCOMPLETE_EXIT_CODE
+    results = results_summary(spec, options, data, rows_done, timer, True, device)
+    write_json(out / "results.json", results)
+    md = table_markdown(spec, results)
+    print(md)
+    write_text(out / "table.md", md)
+    write_json(out / "phases.json", phases_log(out, timer))
+    print(summary_text(results))
+    return 0

@@ -1,0 +1,314 @@
+"""The training loop of S seeds at once: data order, chunks of scanned steps, checkpoints, resume.
+
+- Each seed has its own split, initialisation (`jax.random.key(seed)`) and data order: epoch e of
+  seed s samples its windows with `np.random.default_rng([DATA_ORDER_TAG, s, e])`, so a resumed
+  run replays exactly the order an uninterrupted one would have used (and the train step's keys
+  are fold_in(key, step), see vitacphys_jax.train).
+- All seeds take the same number of steps per epoch: the largest seed's number of full batches,
+  rounded up to whole chunks of K scanned steps (one device call each, the window gather fused
+  in); a seed with fewer windows repeats the start of its shuffled epoch to fill its batches.
+- After each chunk the losses are checked (NonFiniteLossError names step, seed and task; the last
+  good checkpoint stays on disk). After each epoch: validation (if the split has any), and an
+  orbax checkpoint. A time budget stops the run cleanly between chunks, with a checkpoint, so
+  that `--resume` continues mid-epoch; the result equals an uninterrupted run.
+- Validation is for the curves only: the reported model is the one after the last epoch (the
+  paper gives no model-selection rule).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from data_pipeline.splits import Split
+from experiments.data_prep import HostTables
+from experiments.evaluation import evaluate
+from vitacphys_jax import checkpoint, train, windows
+from vitacphys_jax.config import ModelConfig, TrainConfig
+from vitacphys_jax.losses import TASKS
+from vitacphys_jax.normalization import fit_stiffness_normalizer, stack_normalizers
+from vitacphys_jax.sharding import put_replicated, seed_mesh
+
+DATA_ORDER_TAG = 271828  # keeps the data-order random stream apart from the split's
+LOGGED = ("loss",) + tuple(f"loss/{t}" for t in TASKS) + tuple(f"weight/{t}" for t in TASKS)
+
+
+class RunIncomplete(Exception):
+    """Training stopped before its last epoch (time budget or a requested stop), checkpoint saved."""
+
+    def __init__(self, message: str, epoch: int, step: int):
+        super().__init__(message)
+        self.epoch, self.step = epoch, step
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainPlan:
+    """Steps per epoch (chunks x K scanned steps) and each seed's windows per epoch."""
+
+    chunk_steps: int
+    chunks_per_epoch: int
+    windows_per_seed: tuple[int, ...]
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return self.chunk_steps * self.chunks_per_epoch
+
+
+@dataclasses.dataclass(frozen=True)
+class Controls:
+    """When to stop early: a monotonic-clock deadline, or after an epoch / a step (for tests)."""
+
+    deadline: float | None = None
+    stop_after_epoch: int | None = None
+    stop_after_steps: int | None = None
+    progress: bool = True
+
+
+def _windows_of(host: HostTables, episodes: np.ndarray, per_episode: int | None) -> int:
+    if per_episode is None:
+        return int(np.sum(host.length[episodes] - host.contact[episodes]))
+    return int(per_episode * len(episodes))
+
+
+def plan_epochs(
+    host: HostTables, train_episodes: Sequence[np.ndarray], train_cfg: TrainConfig, scan_steps: int
+) -> TrainPlan:
+    """Chunking of an epoch: as few padded steps as possible with chunks of at most scan_steps."""
+    counts = tuple(_windows_of(host, e, train_cfg.windows_per_episode) for e in train_episodes)
+    if min(counts) == 0:
+        raise ValueError("a seed's split has no training windows")
+    raw = max(1, max(counts) // train_cfg.batch_size)
+    chunks = -(-raw // scan_steps)
+    return TrainPlan(
+        chunk_steps=-(-raw // chunks), chunks_per_epoch=chunks, windows_per_seed=counts
+    )
+
+
+def epoch_order(
+    seed: int,
+    epoch: int,
+    host: HostTables,
+    episodes: np.ndarray,
+    per_episode: int | None,
+    total: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`(total,)` episode and window end t of one seed's epoch (seeded by seed and epoch)."""
+    rng = np.random.default_rng([DATA_ORDER_TAG, int(seed), int(epoch)])
+    tables = (host.length, host.contact)
+    if per_episode is None:
+        w = windows.all_windows(tables, episodes, batch_size=1)
+        order = rng.permutation(w["episode"].size)
+        episode_M, t_M = w["episode"][order], w["t"][order]
+    else:
+        w = windows.sample_windows(rng, tables, episodes, per_episode)
+        episode_M, t_M = w["episode"], w["t"]
+    return np.resize(episode_M, total).astype(np.int32), np.resize(t_M, total).astype(np.int32)
+
+
+def seed_normalizers(host: HostTables, splits: Sequence[Split]):
+    """Each seed's stiffness normaliser, fitted on its training objects (one value per object)."""
+    return stack_normalizers(
+        [fit_stiffness_normalizer(host.stiffness[s.train], host.object_id[s.train]) for s in splits]
+    )
+
+
+def place_dataset(dataset: windows.WindowDataset, num_seeds: int) -> windows.WindowDataset:
+    """The device dataset replicated over the seed mesh, as the jitted steps expect it (a dataset
+    placed otherwise would be resharded, and the steps recompiled; placing twice is a no-op)."""
+    return put_replicated(dataset, seed_mesh(num_seeds))
+
+
+def _needs_steps_per_epoch(train_cfg: TrainConfig) -> bool:
+    # Passing it only where it matters keeps one compiled step for datasets of different sizes.
+    return train_cfg.lr_schedule == "cosine" or train_cfg.task_weighting == "dwa"
+
+
+@dataclasses.dataclass
+class TrainResult:
+    states: train.TrainState
+    history: list[dict]
+    resumed_from_step: int | None
+    seconds: dict  # "init" (state initialisation, restore), "first chunk" (includes compilation)
+
+
+def train_seeds(
+    *,
+    dataset: windows.WindowDataset,
+    host: HostTables,
+    seeds: Sequence[int],
+    splits: Sequence[Split],
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    plan: TrainPlan,
+    checkpoint_dir: Path,
+    resume: bool,
+    fingerprint: str,
+    controls: Controls,
+    val_cap: int | None,
+    eval_batch: int,
+    label: str = "train",
+    log: Callable[[str], None] = print,
+) -> TrainResult:
+    """Train (or resume training) all seeds for train_cfg.epochs; see the module docstring.
+
+    val_cap: validation windows per episode (None: all; 0: no validation).
+    Raises RunIncomplete when stopped early, NonFiniteLossError on a NaN/inf loss.
+    """
+    num_seeds, k = len(seeds), plan.chunk_steps
+    dataset = place_dataset(dataset, num_seeds)
+    spe = plan.steps_per_epoch if _needs_steps_per_epoch(train_cfg) else None
+    t_init = time.monotonic()
+    keys = jax.vmap(jax.random.key)(jnp.asarray(list(seeds), jnp.uint32))
+    states = train.init_train_states(
+        model_cfg, train_cfg, keys, seed_normalizers(host, splits), spe
+    )
+    manager = checkpoint.checkpoint_manager(checkpoint_dir, max_to_keep=2)
+    history: list[dict] = []
+    epoch, chunk, sums, resumed_from = 0, 0, {}, None
+    if resume and checkpoint.latest_epoch(manager) is not None:
+        states, step, meta = checkpoint.restore_checkpoint(manager, states)
+        if meta.get("fingerprint") != fingerprint:
+            raise ValueError(
+                f"{checkpoint_dir}: the checkpoint was written by a different "
+                "configuration; start afresh with --overwrite"
+            )
+        epoch, chunk, history = int(meta["epoch"]), int(meta["chunk"]), list(meta["history"])
+        sums = {n: np.asarray(v) for n, v in meta.get("sums", {}).items()}
+        resumed_from = step
+        log(
+            f"resumed from step {step} (epoch {epoch + 1}, chunk {chunk} of {plan.chunks_per_epoch})"
+        )
+    seconds = {"init": time.monotonic() - t_init, "first chunk": 0.0}
+    step_fn = train.make_train_step(
+        model_cfg,
+        train_cfg,
+        num_seeds=num_seeds,
+        steps_per_epoch=spe,
+        gather=windows.gather,
+        num_steps=k,
+    )
+    eval_fn = train.make_eval_step(model_cfg, num_seeds=num_seeds, gather=windows.gather)
+    total_steps = train_cfg.epochs * plan.steps_per_epoch
+    done = epoch * plan.steps_per_epoch + chunk * k
+
+    def save(metadata_extra: dict) -> None:
+        meta = {
+            "epoch": epoch,
+            "chunk": chunk,
+            "history": history,
+            "fingerprint": fingerprint,
+            "sums": {n: v.tolist() for n, v in sums.items()},
+            **metadata_extra,
+        }
+        checkpoint.save_checkpoint(manager, epoch * plan.steps_per_epoch + chunk * k, states, meta)
+
+    chunk_seconds, val_seconds, chunks_now = 0.0, 0.0, 0
+    bar = tqdm(
+        total=total_steps,
+        initial=done,
+        desc=label,
+        unit="step",
+        disable=not controls.progress,
+        dynamic_ncols=True,
+    )
+    try:
+        while epoch < train_cfg.epochs:
+            epoch_start = time.monotonic()
+            orders = [
+                epoch_order(
+                    s,
+                    epoch,
+                    host,
+                    split.train,
+                    train_cfg.windows_per_episode,
+                    plan.steps_per_epoch * train_cfg.batch_size,
+                )
+                for s, split in zip(seeds, splits)
+            ]
+            shape = (num_seeds, plan.chunks_per_epoch, k, train_cfg.batch_size)
+            episode_SCKB = np.stack([o[0] for o in orders]).reshape(shape)
+            t_SCKB = np.stack([o[1] for o in orders]).reshape(shape)
+            while chunk < plan.chunks_per_epoch:
+                t0 = time.monotonic()
+                ep, tt = episode_SCKB[:, chunk], t_SCKB[:, chunk]
+                if k == 1:
+                    ep, tt = ep[:, 0], tt[:, 0]
+                states, metrics = step_fn(states, dataset, ep, tt)
+                metrics = {n: np.asarray(v).reshape(num_seeds, k) for n, v in metrics.items()}
+                train.check_finite(metrics)
+                for n in LOGGED:
+                    if n in metrics:
+                        sums[n] = sums.get(n, np.zeros(num_seeds)) + metrics[n].sum(axis=1)
+                chunk += 1
+                chunks_now += 1
+                chunk_seconds = time.monotonic() - t0
+                if chunks_now == 1:
+                    seconds["first chunk"] = chunk_seconds
+                bar.update(k)
+                bar.set_postfix(
+                    epoch=f"{epoch + 1}/{train_cfg.epochs}",
+                    **{t[:5]: f"{metrics[f'loss/{t}'].mean():.3f}" for t in TASKS},
+                )
+                step_now = epoch * plan.steps_per_epoch + chunk * k
+                stop = None
+                if controls.stop_after_steps is not None and step_now >= controls.stop_after_steps:
+                    stop = f"stopped after step {step_now} as requested"
+                elif (
+                    chunk < plan.chunks_per_epoch
+                    and controls.deadline is not None
+                    and time.monotonic() + 1.5 * chunk_seconds + val_seconds > controls.deadline
+                ):
+                    stop = "stopped: the time budget is nearly spent"
+                if stop and chunk < plan.chunks_per_epoch:
+                    save({})
+                    raise RunIncomplete(stop, epoch, step_now)
+            train_means = {n: (v / plan.steps_per_epoch).tolist() for n, v in sums.items()}
+            record = {"epoch": epoch + 1, "train": train_means, "val": None}
+            if val_cap != 0 and all(s.val.size for s in splits):
+                t0 = time.monotonic()
+                rows, _, _ = evaluate(
+                    eval_fn, states, dataset, host, [s.val for s in splits], eval_batch, cap=val_cap
+                )
+                record["val"] = rows
+                val_seconds = time.monotonic() - t0
+            record["seconds"] = time.monotonic() - epoch_start
+            history.append(record)
+            epoch, chunk, sums = epoch + 1, 0, {}
+            save({})
+            step_now = epoch * plan.steps_per_epoch
+            if epoch < train_cfg.epochs:
+                if controls.stop_after_epoch is not None and epoch >= controls.stop_after_epoch:
+                    raise RunIncomplete(
+                        f"stopped after epoch {epoch} as requested", epoch, step_now
+                    )
+                if controls.stop_after_steps is not None and step_now >= controls.stop_after_steps:
+                    raise RunIncomplete(
+                        f"stopped after step {step_now} as requested", epoch, step_now
+                    )
+                if (
+                    controls.deadline is not None
+                    and chunks_now
+                    and time.monotonic() + 1.5 * chunk_seconds + val_seconds > controls.deadline
+                ):
+                    raise RunIncomplete("stopped: the time budget is nearly spent", epoch, step_now)
+    except train.NonFiniteLossError as error:
+        last = checkpoint.latest_epoch(manager)
+        where = f"step {last}" if last is not None else "none yet"
+        raise train.NonFiniteLossError(
+            f"{error} (last good checkpoint: {where}, in {checkpoint_dir})"
+        ) from error
+    finally:
+        bar.close()
+    return TrainResult(states, history, resumed_from, seconds)
+
+
+def evaluation_step(model_cfg: ModelConfig, num_seeds: int):
+    """The jitted, seed-vmapped eval step with the fused window gather."""
+    return train.make_eval_step(model_cfg, num_seeds=num_seeds, gather=windows.gather)

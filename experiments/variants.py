@@ -1,0 +1,127 @@
+"""The rows of each experiment: what each row changes from the base configuration.
+
+A `Variant` is one row of a table: a protocol, and changes to the ModelConfig / TrainConfig. The
+row lists here are the paper's (Table II: three protocols; Table III: eight input-modality rows on
+held-out objects; Table IV: four loss rows on held-out objects), in the paper's order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from experiments.paper_reference import TABLE_II, TABLE_III, TABLE_IV, PaperRow, reference_row
+
+PROTOCOL_LABELS = {
+    "in_distribution": "In distribution",
+    "held_out_object": "Held-out-object",
+    "one_shot": "One-shot",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One row: `key` names its folder and `--rows` entry; `label` is printed."""
+
+    key: str
+    label: str
+    protocol: str
+    model: tuple[tuple[str, Any], ...] = ()
+    train: tuple[tuple[str, Any], ...] = ()
+    paper: PaperRow | None = None
+
+    def model_changes(self) -> dict[str, Any]:
+        return dict(self.model)
+
+    def train_changes(self) -> dict[str, Any]:
+        return dict(self.train)
+
+
+def single_protocol(protocol: str, ablation: str, head: str, weighting: str) -> Variant:
+    """The one row of heldout.py / in_distribution.py / one_shot.py (with command-line changes)."""
+    label = PROTOCOL_LABELS[protocol]
+    changes = [
+        n
+        for n, v, d in (
+            ("ablation " + ablation, ablation, "none"),
+            ("cross entropy", head, "ordinal"),
+            (weighting + " weighting", weighting, "gradnorm"),
+        )
+        if v != d
+    ]
+    if changes:
+        label += " (" + ", ".join(changes) + ")"
+    return Variant(
+        protocol, label, protocol, paper=reference_row(protocol, ablation, head, weighting)
+    )
+
+
+TABLE2_ROWS = tuple(
+    Variant(p, PROTOCOL_LABELS[p], p, paper=TABLE_II[p])
+    for p in ("in_distribution", "held_out_object", "one_shot")
+)
+
+# Table III order; "ours" is the full model.
+TABLE3_ROWS = tuple(
+    Variant(
+        "ours" if ablation == "none" else ablation,
+        TABLE_III[ablation].label,
+        "held_out_object",
+        model=(("ablation", ablation),),
+        paper=TABLE_III[ablation],
+    )
+    for ablation in (
+        "no_tactile_content",
+        "no_visual_content",
+        "no_visual_flow",
+        "no_tactile_flow",
+        "no_flow",
+        "text_only",
+        "no_text",
+        "none",
+    )
+)
+
+# Table IV: manual (equal) weights, DWA, cross entropy (with GradNorm), ours (ordinal + GradNorm).
+TABLE4_ROWS = (
+    Variant(
+        "manual",
+        TABLE_IV["manual"].label,
+        "held_out_object",
+        train=(("task_weighting", "manual"), ("manual_weights", (1.0, 1.0, 1.0))),
+        paper=TABLE_IV["manual"],
+    ),
+    Variant(
+        "dwa",
+        TABLE_IV["dwa"].label,
+        "held_out_object",
+        train=(("task_weighting", "dwa"),),
+        paper=TABLE_IV["dwa"],
+    ),
+    Variant(
+        "cross_entropy",
+        TABLE_IV["cross_entropy"].label,
+        "held_out_object",
+        model=(("head", "ce"),),
+        paper=TABLE_IV["cross_entropy"],
+    ),
+    Variant(
+        "ours",
+        TABLE_IV["ours"].label,
+        "held_out_object",
+        model=(("head", "ordinal"),),
+        train=(("task_weighting", "gradnorm"),),
+        paper=TABLE_IV["ours"],
+    ),
+)
+
+
+def select_rows(rows: tuple[Variant, ...], keys: tuple[str, ...] | None) -> tuple[Variant, ...]:
+    """The rows named by `keys` (all when None), in table order; unknown keys raise ValueError."""
+    if keys is None:
+        return rows
+    known = [r.key for r in rows]
+    unknown = [k for k in keys if k not in known]
+    if unknown:
+        raise ValueError(f"unknown row(s) {unknown}; this table's rows are {known}")
+    return tuple(r for r in rows if r.key in keys)

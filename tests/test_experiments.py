@@ -1,0 +1,374 @@
+"""The experiment scripts end to end, in-process, on the tiny preset and a tiny synthetic dataset.
+
+One session-scoped dataset (its flow and text caches are built by the first run and reused) and
+one module-scoped uninterrupted held-out run that the resume tests compare against. All runs use
+the same model and seed count, so the jitted steps compile once for the whole module (except the
+cross-entropy row, a different model).
+"""
+
+import contextlib
+import io
+import json
+import shutil
+
+import h5py
+import jax
+import numpy as np
+import pytest
+from scipy import stats
+from sklearn import metrics as skm
+
+from data_pipeline.dataset_format import list_episode_ids, read_objects_table
+from data_pipeline.splits import make_split
+from data_pipeline.synthetic import PRESETS, write_synthetic_dataset
+from data_pipeline.validate import validate_dataset
+from experiments import (
+    ablation_losses,
+    ablation_modalities,
+    default_data,
+    heldout,
+    in_distribution,
+    one_shot,
+    results_md,
+    table2,
+    tables,
+)
+from experiments.cli import INCOMPLETE_EXIT_CODE
+from experiments.data_prep import prepare_data
+from experiments.run_record import PhaseTimer
+from experiments.training import Controls, RunIncomplete, plan_epochs, train_seeds
+from vitacphys_jax import checkpoint
+from vitacphys_jax.config import model_preset, train_preset
+from vitacphys_jax.metrics import TABLE_COLUMNS
+from vitacphys_jax.train import NonFiniteLossError
+
+
+@pytest.fixture(scope="session")
+def dataset(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "tiny"
+    write_synthetic_dataset(path, PRESETS["tiny"])
+    return path
+
+
+def common(dataset, out, *extra):
+    # Two windows per training and validation episode keep each epoch to a few steps.
+    return [
+        "--data",
+        str(dataset),
+        "--preset",
+        "tiny",
+        "--seeds",
+        "2",
+        "--epochs",
+        "2",
+        "--windows-per-episode",
+        "2",
+        "--val-windows-per-episode",
+        "2",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--flow-processes",
+        "0",
+        *extra,
+    ]
+
+
+def run(main, argv):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+def read(path):
+    with open(path) as f:
+        return json.load(f)
+
+
+@pytest.fixture(scope="module")
+def held(dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "heldout"
+    # Module fixtures start before the autouse rank-promotion fixture: set it here too, so that
+    # the compiled steps are reused by the tests (the setting is part of JAX's cache key).
+    with jax.numpy_rank_promotion("raise"):
+        code, stdout, stderr = run(heldout.main, common(dataset, out))
+    assert code == 0, stderr[-3000:]
+    return {"out": out, "stdout": stdout, "stderr": stderr}
+
+
+def test_heldout_writes_outputs_and_prints_the_table_with_every_column(held):
+    out = held["out"]
+    for name in (
+        "config.json",
+        "results.json",
+        "table.md",
+        "phases.json",
+        "label_distributions.png",
+        "training_curves.png",
+        "row_result.json",
+        "metrics_seed0.json",
+        "metrics_seed1.json",
+        "predictions_seed0.npz",
+    ):
+        assert (out / name).is_file(), name
+    table_lines = [ln for ln in held["stdout"].splitlines() if ln.startswith("| ")]
+    header = table_lines[0]
+    for _, title, _, _ in tables.COLUMNS:
+        assert title in header
+    assert any("Held-out-object — ours (2 seeds)" in ln for ln in table_lines)
+    assert any(
+        "Held-out-object — paper (Table II)" in ln and "0.875 ± 0.019" in ln for ln in table_lines
+    )
+    results = read(out / "results.json")
+    assert results["complete"] and len(results["rows"]) == 1
+    row = results["rows"][0]
+    assert set(row["mean"]) == set(TABLE_COLUMNS) and row["n_seeds"] == 2
+    config = read(out / "config.json")
+    assert config["seeds"] == [0, 1] and len(config["dataset"]["manifest_sha256"]) == 64
+    assert config["versions"]["jax"] and config["device"]["backend"] == "cpu"
+    assert config["rows"]["held_out_object"]["payload"]["model"]["text_dim"] == 384
+    assert "train" in results["phases_s"] and "text features" in results["phases_s"]
+    history = read(out / "metrics_seed0.json")["history"]
+    assert [h["epoch"] for h in history] == [1, 2] and history[0]["val"] is not None
+
+
+def _independent_labels(dataset):
+    """Episode labels from objects.csv and ontology.json, without the loader."""
+    objects = {r["object_id"]: r for r in read_objects_table(dataset)}
+    onto = read(dataset / "ontology.json")
+    labels = {}
+    for eid in list_episode_ids(dataset):
+        with h5py.File(dataset / "episodes" / f"{eid}.hdf5", "r") as f:
+            obj, c, n = f.attrs["object_id"], int(f.attrs["contact_index"]), f["rgb"].shape[0]
+        r = objects[obj]
+        labels[eid] = {
+            "object": obj,
+            "contact": c,
+            "length": n,
+            "mass": int(np.searchsorted(onto["mass_boundaries"], r["mass_g_mean"], "right")),
+            "friction": int(
+                np.searchsorted(onto["friction_boundaries"], r["friction_mean"], "right")
+            ),
+            "stiffness": r["stiffness_n_per_mm_mean"],
+        }
+    return objects, labels
+
+
+def test_test_metrics_cover_every_window_and_match_an_independent_computation(held, dataset):
+    objects, labels = _independent_labels(dataset)
+    ids = list_episode_ids(dataset)
+    for seed in (0, 1):
+        split = make_split(
+            "held_out_object", list(objects.values()), [labels[e]["object"] for e in ids], seed
+        )
+        want = {
+            (ids[i], t)
+            for i in split.test
+            for t in range(labels[ids[i]]["contact"], labels[ids[i]]["length"])
+        }
+        p = np.load(held["out"] / f"predictions_seed{seed}.npz", allow_pickle=False)
+        got = list(zip(p["episode_id"].tolist(), p["t"].tolist()))
+        assert len(got) == len(set(got)) and set(got) == want  # every window once, no padding
+        eids = p["episode_id"]
+        y_mass = np.array([labels[e]["mass"] for e in eids])
+        y_fric = np.array([labels[e]["friction"] for e in eids])
+        y_k = np.array([labels[e]["stiffness"] for e in eids])
+        _, inverse, counts = np.unique(eids, return_inverse=True, return_counts=True)
+        w = 1.0 / counts[inverse]
+        k = p["pred_stiffness"].astype(np.float64)
+        rel = np.abs(k - y_k) / y_k
+        expected = {
+            "mass_acc": skm.accuracy_score(y_mass, p["pred_mass_class"], sample_weight=w),
+            "mass_f1": skm.f1_score(y_mass, p["pred_mass_class"], average="macro"),
+            "friction_acc": skm.accuracy_score(y_fric, p["pred_friction_class"], sample_weight=w),
+            "friction_f1": skm.f1_score(y_fric, p["pred_friction_class"], average="macro"),
+            "stiffness_mae": skm.mean_absolute_error(y_k, k),
+            "stiffness_rmse": np.sqrt(skm.mean_squared_error(y_k, k)),
+            "stiffness_mape": 100 * skm.mean_absolute_percentage_error(y_k, k),
+            "stiffness_pearson_r": stats.pearsonr(k, y_k)[0],
+            "stiffness_within_10": 100 * np.mean(rel < 0.1),
+            "stiffness_within_20": 100 * np.mean(rel < 0.2),
+        }
+        test = read(held["out"] / f"metrics_seed{seed}.json")["test"]
+        for key, value in expected.items():
+            assert test[key] == pytest.approx(value, rel=2e-5, abs=1e-6), key
+        assert np.all(p["mass_class"] == y_mass) and np.allclose(p["stiffness"], y_k)
+    rows = read(held["out"] / "results.json")["rows"][0]
+    seeds = [read(held["out"] / f"metrics_seed{s}.json")["test"]["mass_acc"] for s in (0, 1)]
+    assert rows["mean"]["mass_acc"] == pytest.approx(np.mean(seeds))
+    assert rows["std"]["mass_acc"] == pytest.approx(np.std(seeds, ddof=1))
+
+
+def _per_seed(out):
+    return read(out / "results.json")["rows"][0]["per_seed"]
+
+
+def test_resume_after_an_epoch_ends_with_the_uninterrupted_metrics(held, dataset, tmp_path):
+    out = tmp_path / "resumed"
+    code, _, err = run(heldout.main, common(dataset, out, "--stop-after-epoch", "1"))
+    assert code == INCOMPLETE_EXIT_CODE and "--resume" in err
+    assert not read(out / "results.json")["complete"]
+    code, _, err = run(heldout.main, common(dataset, out, "--resume"))
+    assert code == 0, err[-2000:]
+    assert "resumed from step" in err
+    assert _per_seed(out) == _per_seed(held["out"])
+    assert (
+        read(out / "metrics_seed1.json")["history"][0]["train"]
+        == read(held["out"] / "metrics_seed1.json")["history"][0]["train"]
+    )
+
+
+def test_time_budget_stops_mid_epoch_and_resume_finishes_it(held, dataset, tmp_path):
+    out = tmp_path / "budget"
+    code, _, err = run(heldout.main, common(dataset, out, "--time-budget-s", "0.01"))
+    assert code == INCOMPLETE_EXIT_CODE and "time budget" in err
+    steps = read(out / "metrics_seed0.json") if (out / "metrics_seed0.json").exists() else None
+    assert steps is None  # nothing evaluated yet
+    manager = checkpoint.checkpoint_manager(out / "checkpoints")
+    spe = read(held["out"] / "metrics_seed0.json")["steps_per_epoch"]
+    assert 0 < checkpoint.latest_epoch(manager) < spe  # a mid-epoch checkpoint
+    code, _, err = run(heldout.main, common(dataset, out, "--resume"))
+    assert code == 0, err[-2000:]
+    assert _per_seed(out) == _per_seed(held["out"])
+
+
+def test_existing_run_needs_resume_and_resume_needs_the_same_settings(held, dataset):
+    code, _, err = run(heldout.main, common(dataset, held["out"]))
+    assert code == 2 and "--resume" in err and "--overwrite" in err
+    code, _, err = run(heldout.main, common(dataset, held["out"], "--resume", "--epochs", "3"))
+    assert code == 2 and "train.epochs: 2 -> 3" in err
+    code, _, err = run(heldout.main, common(dataset, held["out"], "--resume"))
+    assert code == 0 and "already finished" in err
+    assert _per_seed(held["out"]) == read(held["out"] / "row_result.json")["per_seed"]
+
+
+def test_bad_data_folder_fails_with_the_validators_messages(dataset, tmp_path):
+    bad = tmp_path / "bad"
+    shutil.copytree(dataset, bad, ignore=shutil.ignore_patterns("cache"))
+    episode = min((bad / "episodes").iterdir())
+    episode.write_bytes(episode.read_bytes()[:200])  # truncated file
+    (bad / "ontology.json").unlink()
+    problems = validate_dataset(bad)
+    assert problems
+    code, _, err = run(heldout.main, common(bad, tmp_path / "out"))
+    assert code == 1 and "is not a valid dataset" in err
+    for problem in problems:
+        assert str(problem) in err
+    code, _, err = run(heldout.main, common(tmp_path / "missing", tmp_path / "out2"))
+    assert code == 1 and "does not exist" in err
+
+
+def test_table2_runs_the_three_protocols(dataset, tmp_path):
+    out = tmp_path / "table2"
+    code, stdout, err = run(table2.main, common(dataset, out, "--epochs", "1"))
+    assert code == 0, err[-2000:]
+    results = read(out / "results.json")
+    assert [r["key"] for r in results["rows"]] == ["in_distribution", "held_out_object", "one_shot"]
+    lines = [ln for ln in stdout.splitlines() if ln.startswith("| ") and "—" in ln]
+    assert len(lines) == 6 and sum("— paper (Table II)" in ln for ln in lines) == 3
+    assert "**" in stdout and "<ins>" in stdout  # best and second best marked
+    for key in ("in_distribution", "held_out_object", "one_shot"):
+        assert (out / key / "metrics_seed1.json").is_file()
+    # one-shot has no validation objects; its curves have no validation entries
+    assert read(out / "one_shot" / "metrics_seed0.json")["history"][0]["val"] is None
+    target = tmp_path / "RESULTS.md"
+    assert results_md.main([str(out), str(tmp_path / "never_run"), "--out", str(target)]) == 0
+    text = target.read_text()
+    one_shot_acc = results["rows"][2]["mean"]["mass_acc"]
+    assert f"{one_shot_acc:.3f}" in text and "never_run: no results.json" in text
+    assert "held-out objects are harder than in-distribution episodes" in text
+    assert "with the paper." in text  # a computed verdict for the protocol findings
+
+
+def test_single_protocol_scripts_run(dataset, tmp_path):
+    for main, name in ((in_distribution.main, "in_distribution"), (one_shot.main, "one_shot")):
+        out = tmp_path / name
+        code, stdout, err = run(main, common(dataset, out, "--epochs", "1"))
+        assert code == 0, err[-2000:]
+        assert read(out / "results.json")["rows"][0]["protocol"] == name
+        assert "— paper (Table II)" in stdout
+
+
+def test_ablation_scripts_run_their_rows(dataset, tmp_path):
+    out = tmp_path / "modalities"
+    code, stdout, err = run(
+        ablation_modalities.main, common(dataset, out, "--epochs", "1", "--rows", "ours")
+    )
+    assert code == 0, err[-2000:]
+    assert "Ours — paper (Table III)" in stdout
+    out = tmp_path / "losses"
+    code, stdout, err = run(
+        ablation_losses.main, common(dataset, out, "--epochs", "1", "--rows", "ours")
+    )
+    assert code == 0, err[-2000:]
+    assert "Ours — paper (Table IV)" in stdout
+
+
+@pytest.mark.slow
+def test_cross_entropy_row_trains_and_evaluates(dataset, tmp_path):
+    # A different model (three logits per class task): its own compilation, hence slow.
+    out = tmp_path / "losses"
+    code, _, err = run(
+        ablation_losses.main, common(dataset, out, "--epochs", "1", "--rows", "cross_entropy")
+    )
+    assert code == 0, err[-2000:]
+    row = read(out / "results.json")["rows"][0]
+    assert row["head"] == "ce" and row["paper"]["label"] == "Cross entropy"
+    assert read(out / "config.json")["rows"]["cross_entropy"]["payload"]["model"]["head"] == "ce"
+
+
+def test_nan_loss_names_step_and_task_and_keeps_the_last_good_checkpoint(dataset, tmp_path):
+    data = prepare_data(dataset, PhaseTimer(), flow_processes=0, progress=False, log=lambda m: None)
+    model = model_preset("tiny", text_dim=data.text_dim)
+    train = train_preset("tiny", num_seeds=2, windows_per_episode=2)  # as `common`: no recompile
+    splits = [data.loaded.split("held_out_object", s) for s in (0, 1)]
+    plan = plan_epochs(data.host, [s.train for s in splits], train, 2)
+    kwargs = {
+        "host": data.host,
+        "seeds": [0, 1],
+        "splits": splits,
+        "model_cfg": model,
+        "train_cfg": train,
+        "plan": plan,
+        "checkpoint_dir": tmp_path / "ckpt",
+        "fingerprint": "f",
+        "val_cap": 0,
+        "eval_batch": 8,
+    }
+    good = data.loaded.windows
+    with pytest.raises(RunIncomplete, match="after epoch 1"):
+        train_seeds(
+            dataset=good,
+            resume=False,
+            controls=Controls(stop_after_epoch=1, progress=False),
+            **kwargs,
+        )
+    poisoned = good._replace(stiffness=-good.stiffness)  # log of a negative stiffness: NaN
+    with pytest.raises(
+        NonFiniteLossError,
+        match=rf"stiffness loss .* at step {plan.steps_per_epoch} of seed 0.*"
+        rf"last good checkpoint: step {plan.steps_per_epoch}",
+    ):
+        train_seeds(dataset=poisoned, resume=True, controls=Controls(progress=False), **kwargs)
+    manager = checkpoint.checkpoint_manager(tmp_path / "ckpt")
+    assert checkpoint.latest_epoch(manager) == plan.steps_per_epoch
+
+
+def test_default_dataset_is_generated_once_atomically(tmp_path, monkeypatch):
+    monkeypatch.setenv("VITACPHYS_CACHE", str(tmp_path / "cache"))
+    calls = []
+
+    def fake_generate(partial, kind, progress):
+        calls.append(partial)
+        write_synthetic_dataset(partial, PRESETS["tiny"])
+
+    monkeypatch.setattr(default_data, "_generate", fake_generate)
+    folder, kind, generated = default_data.ensure_default_dataset(
+        progress=False, log=lambda m: None
+    )
+    assert generated and folder == default_data.default_dataset_dir()
+    assert folder.parent == tmp_path / "cache" / "datasets" and (folder / "manifest.json").exists()
+    assert calls[0].name.startswith(".") and not calls[0].exists()  # generated aside, renamed
+    again = default_data.ensure_default_dataset(progress=False, log=lambda m: None)
+    assert again == (folder, kind, False) and len(calls) == 1
