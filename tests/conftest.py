@@ -9,6 +9,13 @@ import os
 
 # Tests run on the CPU even where a GPU is visible; keep XLA from grabbing all host threads twice.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# Test programs are tiny and compiled once, so XLA's CPU compile time (mostly LLVM optimisation)
+# dominates the suite; skipping the backend optimisation halves it and does not change results
+# beyond float rounding.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+    ).strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
