@@ -243,6 +243,22 @@ _SHAPE = {
 }  # fmt: skip
 
 
+FINISHES = ("smooth", "textured", "ribbed")
+FINISH_SWAP = 0.35
+_HIDDEN_SPREAD = {"stiffness": 0.2, "friction": 0.28, "ood": {"mass": 0.05, "stiffness": 0.05, "friction": 0.05}}
+
+
+def _mass_spread(e: Entry) -> float:
+    """Log-normal spread of mass around the nominal: wide where contents are hidden."""
+    if e.fill in ("full", "half", "empty"):
+        return 0.08  # the fill level is visible
+    if e.look in ("box", "carton", "can", "bottle"):
+        return 0.4  # opaque containers: unknown contents
+    if e.look in ("mug", "cup", "glass"):
+        return 0.2
+    return 0.18
+
+
 def make_catalogue(seed: int = 0) -> tuple[ObjectSpec, ...]:
     """The 60 objects for `seed` (deterministic): jittered sizes, properties and colours."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 4]))
@@ -251,13 +267,15 @@ def make_catalogue(seed: int = 0) -> tuple[ObjectSpec, ...]:
     for e in ENTRIES:
         # One look per OOD pair: both members reuse the first member's size and colour draws.
         if e.ood_pair and e.ood_pair in pair_draws:
-            size_jit, colour, part_seed = pair_draws[e.ood_pair]
+            size_jit, colour, part_seed, finish = pair_draws[e.ood_pair]
         else:
             size_jit = np.exp(rng.normal(0.0, 0.04, 3))
             colour = str(rng.choice(e.colours))
             part_seed = int(rng.integers(2**31))
+            # A finish that does not follow the material (a rubbery coating, a glossy print...)
+            finish = str(rng.choice(FINISHES)) if rng.random() < FINISH_SWAP else e.finish
             if e.ood_pair:
-                pair_draws[e.ood_pair] = (size_jit, colour, part_seed)
+                pair_draws[e.ood_pair] = (size_jit, colour, part_seed, finish)
         dims_m = tuple(float(v) / 1000.0 * float(j) for v, j in zip(e.dims_mm, size_jit))
         w, d, h = dims_m
         w = min(w, 0.088)  # the open hand spans ~110 mm between pads
@@ -265,9 +283,14 @@ def make_catalogue(seed: int = 0) -> tuple[ObjectSpec, ...]:
         if shape == "capsule":
             d = w  # cylinders are round
         dims_m = (w, d, h)
-        mass_g = e.mass_g * float(np.exp(rng.normal(0.0, 0.10)))
-        stiff = e.stiffness * float(np.exp(rng.normal(0.0, 0.12)))
-        fric = float(np.clip(e.friction * np.exp(rng.normal(0.0, 0.06)), 0.2, 1.5))
+        # What the camera cannot see varies most: contents of opaque containers, surface
+        # condition (coatings, dust, moisture), wall thickness. OOD pairs keep their designed
+        # difference (they already differ in exactly one property).
+        spread = _HIDDEN_SPREAD["ood"] if e.ood_pair else _HIDDEN_SPREAD
+        mass_sigma = spread["mass"] if e.ood_pair else _mass_spread(e)
+        mass_g = float(np.clip(e.mass_g * np.exp(rng.normal(0.0, mass_sigma)), 8.0, 1100.0))
+        stiff = e.stiffness * float(np.exp(rng.normal(0.0, spread["stiffness"])))
+        fric = float(np.clip(e.friction * np.exp(rng.normal(0.0, spread["friction"])), 0.2, 1.5))
         half = (w / 2, w / 2, w / 2) if shape == "sphere" else ((w / 2, w / 2, h / 2) if shape == "capsule" else (w / 2, d / 2, h / 2))
         mass = mass_g / 1000.0
         inertia, com = _inertia(e, shape, mass, dims_m, e.fill)
@@ -276,14 +299,14 @@ def make_catalogue(seed: int = 0) -> tuple[ObjectSpec, ...]:
             max_comp = min(1.6 * crush, 0.7 * w * 1000.0)
         else:
             max_comp = 0.6  # rigid: jaws bottom out within 0.6 mm
-        parts = _parts(e, dims_m, colour, np.random.default_rng(part_seed))
+        parts = _parts(dataclasses.replace(e, finish=finish), dims_m, colour, np.random.default_rng(part_seed))
         shape_word = {"capsule": "cylinder", "box": "box", "sphere": "sphere" if e.look == "ball" else "ellipsoid"}[shape]
         appearance = {
             "appearance_shape": shape_word,
             "appearance_size_mm": "x".join(f"{v * 1000:.0f}" for v in dims_m),
             "appearance_color": colour,
             "appearance_material": e.material,
-            "appearance_finish": e.finish,
+            "appearance_finish": finish,
             "appearance_fill": e.fill,
         }
         specs.append(

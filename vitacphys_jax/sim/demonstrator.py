@@ -33,7 +33,7 @@ from vitacphys_jax.sim import world
 GRAVITY = 9.81
 MAX_PINCH_N = 35.0  # a person's comfortable thumb-finger pinch
 LEVER_M = 0.075  # pad force ~ joint torque / lever
-SLIP_M = 0.001  # felt slip per frame
+SLIP_M = 0.0003  # felt slip per frame (~1 cm/s)
 TOUCH_N = 3.0  # most actuator force a closing finger carries into first touch
 
 
@@ -70,17 +70,22 @@ def plan(key: jax.Array, lab: env_lib.Lab, episode: env_lib.Episode, script: env
     """Draw the person's per-trial estimates and intentions."""
     k = jax.random.split(key, 10)
     u = lambda i, lo, hi: jax.random.uniform(k[i], (), minval=lo, maxval=hi)  # noqa: E731
-    mass_est = episode.mass * jnp.exp(0.25 * jax.random.normal(k[0]))
+    mass_est = episode.mass * jnp.exp(0.2 * jax.random.normal(k[0]))
     mu_est = episode.friction * jnp.exp(0.12 * jax.random.normal(k[1]))
     k_est = episode.stiffness * jnp.exp(0.3 * jax.random.normal(k[2]))
-    safety = u(3, 1.4, 2.0)
+    # People keep a wider margin when they are about to swing an object about.
+    safety = u(3, 1.5, 2.2) * jnp.where(episode.protocol == env_lib.SHAKING, 1.3, 1.0)
     shaking = episode.protocol == env_lib.SHAKING
     pinch = episode.protocol == env_lib.PINCH
     # Peak acceleration the person expects: a lift start, or the swings of shaking.
     omega = 2.0 * jnp.pi * script.shake_cycles_per_frame * world.FPS
     accel = jnp.where(shaking, script.shake_amp * omega**2, 2.5)
-    f_need = safety * mass_est * (GRAVITY + accel) / (2.0 * mu_est)
-    gentle = jnp.clip((k_est / 2.0) ** 0.15, 0.6, 1.0)
+    # Friction must carry weight plus the swings; a swing along the pinch axis also pulls the
+    # object off one side, which only squeezing harder than its inertia prevents.
+    pinch_axis = jnp.array([jnp.cos(script.yaw), jnp.sin(script.yaw), 0.0])
+    along = jnp.abs(jnp.dot(script.shake_dir, pinch_axis)) * jnp.where(shaking, 1.0, 0.0)
+    f_need = safety * mass_est * jnp.maximum((GRAVITY + accel) / (2.0 * mu_est), accel * along)
+    gentle = jnp.clip((k_est / 2.0) ** 0.1, 0.8, 1.0)
     f_crush_est = k_est * episode.crush_mm / 2.0  # both jaws compress: x_total = 2 F / k
     f_cap = jnp.minimum(0.75 * f_crush_est, MAX_PINCH_N)
     f_min = u(4, 0.6, 1.0)
@@ -149,7 +154,7 @@ def act(lab: env_lib.Lab, plan: Plan, demo: DemoState, state: env_lib.State) -> 
     touching_3 = force_3 > env_lib.F_TOUCH
     closed = env_lib.grasp_closed(force_3, plan.engaged)
     t_touch = jnp.where((demo.t_touch < 0) & closed, state.t, demo.t_touch)
-    # Slip reflex: the object sliding down through the fingers (> 1 mm in a frame) is felt at
+    # Slip reflex: the object sliding down through the fingers (> 0.3 mm in a frame) is felt at
     # once and answered with a firmer grip, as people do within ~0.1 s.
     rel_z = _rel_z(state)
     slipped = (t_touch >= 0) & (demo.rel_z - rel_z > SLIP_M) & ~plan.pinch

@@ -159,7 +159,7 @@ class Lab:
     # --- reset / step ---------------------------------------------------------------------------
     def sample_script(self, key, episode: Episode, object_pos, object_yaw) -> tuple[Script, dict]:
         """The trial's wrist plan and hand posture (per-trial variation of a person)."""
-        k = jax.random.split(key, 12)
+        k = jax.random.split(key, 13)
         u = lambda i, lo, hi: jax.random.uniform(k[i], (), minval=lo, maxval=hi)  # noqa: E731
         hx, hy, hz = episode.half[0], episode.half[1], episode.half[2]
         height = 2.0 * hz
@@ -183,7 +183,8 @@ class Lab:
         pinch = protocol == PINCH
         lift_speed = jnp.where(shaking, u(6, 0.22, 0.28), u(6, 0.10, 0.16)) / world.FPS
         lift_height = jnp.where(pinch, 0.0, jnp.where(shaking, u(7, 0.03, 0.04), u(7, 0.06, 0.10)))
-        beta = u(8, -1.0, 1.0)  # shake direction: mostly along the pinch axis
+        # Shake direction: sideways, mostly across the pinch axis (a wrist swing), partly along it.
+        beta = u(8, 1.0, 2.14)
         shake_dir = jnp.cos(beta) * ex + jnp.sin(beta) * ey
         script = Script(
             grasp_pos=grasp,
@@ -193,8 +194,8 @@ class Lab:
             hold_frames=jnp.where(pinch, 0.0, u(10, 6.0, 9.0)),
             lift_speed=lift_speed,
             lift_height=lift_height,
-            shake_amp=jnp.where(shaking, u(11, 0.04, 0.06), 0.0),
-            shake_cycles_per_frame=jnp.where(shaking, u(11, 2.2, 3.0), 0.0) / world.FPS,
+            shake_amp=jnp.where(shaking, u(11, 0.03, 0.05), 0.0),
+            shake_cycles_per_frame=jnp.where(shaking, u(12, 1.8, 2.5), 0.0) / world.FPS,
             shake_dir=shake_dir,
             engaged=jnp.where(pinch, jnp.array([True, True, False]), jnp.array([True, True, True])),
         )

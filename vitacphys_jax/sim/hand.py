@@ -212,7 +212,8 @@ def _finger_xml(spec: HandSpec, f: FingerSpec) -> str:
         # The skin is drawn as a thin box; the solver sees a shallow dome (a large sphere whose
         # cap peaks PAD_DOME_PEAK beyond the skin face). One analytic contact per pad and object
         # shape (sphere-box, sphere-capsule) is robust in MJX, where flat box-box pad contacts
-        # degenerate to corner points.
+        # degenerate to corner points. condim 4 adds the torsional friction a fingertip's finite
+        # patch has, without which a point-contact pinch lets objects spin about the pinch axis.
         lines.append(
             f'<geom name="pad_{f.name}_skin" type="box" size="{tx} {ty} {tz}" pos="{px:.5g} 0 {pz:.5g}" '
             f'contype="0" conaffinity="0" group="1" rgba="{_fmt(spec.pad_rgba)}" mass="0.004"/>'
@@ -220,7 +221,7 @@ def _finger_xml(spec: HandSpec, f: FingerSpec) -> str:
         cx = px + tx + PAD_DOME_PEAK - PAD_DOME_RADIUS
         lines.append(
             f'<geom name="pad_{f.name}" type="sphere" size="{PAD_DOME_RADIUS}" pos="{cx:.6g} 0 {pz:.5g}" '
-            f'contype="{contype}" conaffinity="0" condim="3" friction="0.1 0.005 0.0001" '
+            f'contype="{contype}" conaffinity="0" condim="4" friction="0.1 0.0005 0.0001" '
             f'solref="0.01 1" solimp="0.9 0.95 0.001" group="3" rgba="1 1 1 0" mass="0"/>'
         )
         lines.append(f'<site name="pad_{f.name}_face" pos="{px + tx + PAD_DOME_PEAK:.6g} 0 {pz:.5g}" size="0.001"/>')

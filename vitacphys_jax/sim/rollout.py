@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
+from vitacphys_jax.sim import camera
 from vitacphys_jax.sim import demonstrator
 from vitacphys_jax.sim import env as env_lib
 from vitacphys_jax.sim import world
@@ -105,19 +106,60 @@ class StaticAxes:
         return isinstance(other, StaticAxes) and self._key == other._key
 
 
-def simulate(embodiment: str, specs, protocols, keys, n_frames: int) -> dict:
+def simulate(embodiment: str, specs, protocols, keys, n_frames: int, beliefs=None) -> dict:
     """Run trials of `specs[i]` under `protocols[i]` with `keys[i]`; returns numpy records.
 
     Args:
       specs: B `ObjectSpec`s (repeat an object for several trials). protocols: B names from
         `env.PROTOCOLS`. keys: `(B,)` typed PRNG keys. n_frames: frames per trial.
+      beliefs: optional B `ObjectSpec`s the person believes they are handling (their estimates
+        are drawn around these values instead of the true ones), e.g. to provoke a too-weak grip.
     Returns:
       dict of `(B, n_frames, ...)` numpy arrays (see `trial`).
     """
     mx = world.mjx_model(embodiment)
     fields = world.object_model_fields(embodiment, specs)
     mx_b, in_axes = world.batched_model(mx, fields)
-    episodes = episodes_from_specs(specs, protocols)
+    episodes = episodes_from_specs(specs if beliefs is None else beliefs, protocols)
     run = compiled_trials(embodiment, n_frames)
     out = run(mx_b, StaticAxes(in_axes), keys, episodes)
     return jax.tree_util.tree_map(np.asarray, out)
+
+
+@functools.lru_cache(maxsize=None)
+def compiled_render(embodiment: str, chunk: int):
+    """`jit` of kinematics + wrist-camera rendering for trials' recorded joint positions.
+
+    Returns `run(batched_model, StaticAxes(in_axes), qpos (B, F, nq), materials (B, ...))` ->
+    `(B, F, 90, 160, 3)` uint8. Frames are rendered `chunk` at a time (`lax.map`): one at a time
+    keeps each frame's working set in cache on a CPU; a GPU wants large chunks.
+    """
+    lay = camera.layout(embodiment)
+    geoms = jnp.asarray(lay.geoms)
+    jaws = jnp.asarray(lay.jaw_qpos)
+
+    def poses(mx, qpos):
+        d = mjx.make_data(mx).replace(qpos=qpos)
+        d = mjx.camlight(mx, mjx.kinematics(mx, d))
+        return (d.geom_xpos[geoms], d.geom_xmat[geoms], mx.geom_size[geoms], d.cam_xpos[0], d.cam_xmat[0], qpos[jaws])
+
+    @functools.partial(jax.jit, static_argnums=(1,))
+    def run(mx_b, in_axes, qpos_BFq, mats_B):
+        B, F = qpos_BFq.shape[:2]
+        pose_BF = jax.vmap(jax.vmap(poses, in_axes=(None, 0)), in_axes=(in_axes.tree, 0))(mx_b, qpos_BFq)
+        flat = jax.tree_util.tree_map(lambda x: x.reshape((B * F,) + x.shape[2:]), pose_BF)
+        mats = jax.tree_util.tree_map(lambda x: jnp.repeat(x, F, axis=0), mats_B)
+        imgs = jax.lax.map(lambda a: camera.render(lay, *a[0], a[1]), (flat, mats), batch_size=chunk)
+        return imgs.reshape(B, F, camera.HEIGHT, camera.WIDTH, 3)
+
+    return run
+
+
+def render(embodiment: str, specs, qpos_BFq: np.ndarray, chunk: int = 1) -> np.ndarray:
+    """Wrist-camera frames `(B, F, 90, 160, 3)` uint8 of trials of `specs` at joint positions
+    `qpos_BFq` (as recorded by `simulate`)."""
+    mx = world.mjx_model(embodiment)
+    mx_b, in_axes = world.batched_model(mx, world.object_model_fields(embodiment, specs))
+    mats = camera.materials(embodiment, specs)
+    run = compiled_render(embodiment, chunk)
+    return np.asarray(run(mx_b, StaticAxes(in_axes), jnp.asarray(qpos_BFq, jnp.float32), mats))

@@ -93,17 +93,21 @@ def contact_forces_world(mx: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Arr
     """Every contact slot's force in world coordinates and its normal.
 
     Pyramidal cone: the normal force is the sum of the 2(condim-1) pyramid rows; tangential
-    components are (r0 - r1) mu1 and (r2 - r3) mu2 along the contact frame's tangents.
-    Returns (force_C3, normal_C3); inactive slots have zero force.
+    components are (r0 - r1) mu1 and (r2 - r3) mu2 along the contact frame's tangents (rows
+    beyond those, for condim 4, carry torsion). Returns (force_C3, normal_C3); inactive slots
+    have zero force.
     """
     c = d._impl.contact
     adr_C = c.efc_address
-    rows_C4 = jnp.maximum(adr_C, 0)[:, None] + jnp.arange(4)[None, :]
-    r_C4 = d._impl.efc_force[rows_C4]
+    n_rows_C = 2 * (np.asarray(c.dim) - 1)  # static per slot
+    width = int(n_rows_C.max())
+    valid_CR = jnp.asarray(np.arange(width)[None, :] < n_rows_C[:, None])
+    rows_CR = jnp.maximum(adr_C, 0)[:, None] + jnp.arange(width)[None, :]
+    r_CR = jnp.where(valid_CR, d._impl.efc_force[jnp.minimum(rows_CR, d._impl.efc_force.shape[0] - 1)], 0.0)
     active_C = (adr_C >= 0) & (c.dist < 0)
-    fn_C = jnp.sum(r_C4, axis=1)
-    t1_C = (r_C4[:, 0] - r_C4[:, 1]) * c.friction[:, 0]
-    t2_C = (r_C4[:, 2] - r_C4[:, 3]) * c.friction[:, 1]
+    fn_C = jnp.sum(r_CR, axis=1)
+    t1_C = (r_CR[:, 0] - r_CR[:, 1]) * c.friction[:, 0]
+    t2_C = (r_CR[:, 2] - r_CR[:, 3]) * c.friction[:, 1]
     frame_C33 = c.frame
     force_C3 = fn_C[:, None] * frame_C33[:, 0] + t1_C[:, None] * frame_C33[:, 1] + t2_C[:, None] * frame_C33[:, 2]
     force_C3 = jnp.where(active_C[:, None], force_C3, 0.0)

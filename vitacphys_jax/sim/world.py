@@ -83,7 +83,8 @@ def _object_xml(obj) -> str:
     # physics step); soft ones keep a small floor. Damping ratio 0.7.
     armature = max(k / JAW_OMEGA**2, 0.001)
     damping = 2 * 0.7 * (k * (armature + JAW_MASS)) ** 0.5
-    fr = f'friction="{friction:.6g} 0.005 0.0001"'
+    # Torsional friction of a fingertip patch: about (2/3) mu a for a disc of radius a ~ 5 mm.
+    fr = f'friction="{friction:.6g} {0.0035 * friction:.6g} 0.0001"'
     vis = []
     for slot in VISUAL_SLOTS:
         t = SLOT_TYPES[slot]
@@ -108,9 +109,9 @@ def _object_xml(obj) -> str:
              solreflimit="0.01 1"/>
       <inertial pos="0 0 0" mass="{JAW_MASS}" diaginertia="1e-6 1e-6 1e-6"/>
       <geom name="jaw_{jaw}_box" type="box" size="{_f(jaw_box)}" contype="0" conaffinity="{bit}"
-            condim="3" {fr} group="3" rgba="1 0 0 0"/>
+            condim="4" {fr} group="3" rgba="1 0 0 0"/>
       <geom name="jaw_{jaw}_cap" type="capsule" size="{_f(jaw_cap)}" contype="0"
-            conaffinity="{bit}" condim="3" {fr} group="3" rgba="0 1 0 0"/>
+            conaffinity="{bit}" condim="4" {fr} group="3" rgba="0 1 0 0"/>
     </body>"""
         )
     return f"""
@@ -308,17 +309,20 @@ def object_model_fields(embodiment: str, specs) -> dict[str, np.ndarray]:
     (constraint scaling `*_invweight0`, bounding volumes) are those of an unbatched model. The
     structure never changes between objects; this is checked.
     """
+    spec = hand_lib.EMBODIMENTS[embodiment]
+    per_object = [_fields_of_xml(embodiment, world_xml(spec, obj)) for obj in specs]
+    return {name: np.stack([f[name] for f in per_object]) for name in BATCHED_FIELDS}
+
+
+@functools.lru_cache(maxsize=256)
+def _fields_of_xml(embodiment: str, xml: str) -> dict[str, np.ndarray]:
     template = mj_model(embodiment)
-    out = {name: [] for name in BATCHED_FIELDS}
-    for spec in specs:
-        m = object_mj_model(embodiment, spec)
-        if (m.nq, m.nv, m.ngeom, m.nbody) != (template.nq, template.nv, template.ngeom, template.nbody) or not (
-            np.array_equal(m.geom_type, template.geom_type)
-        ):
-            raise ValueError(f"object {spec.object_id!r} changed the model structure")
-        for name in BATCHED_FIELDS:
-            out[name].append(np.array(getattr(m, name)))
-    return {name: np.stack(v) for name, v in out.items()}
+    m = mujoco.MjModel.from_xml_string(xml)
+    if (m.nq, m.nv, m.ngeom, m.nbody) != (template.nq, template.nv, template.ngeom, template.nbody) or not (
+        np.array_equal(m.geom_type, template.geom_type)
+    ):
+        raise ValueError(f"an object changed the structure of the {embodiment} lab model")
+    return {name: np.array(getattr(m, name)) for name in BATCHED_FIELDS}
 
 
 @functools.lru_cache(maxsize=None)

@@ -1,0 +1,340 @@
+"""Generate a simulated ViTacPhys dataset with the MJX lab.
+
+    python -m data_pipeline.generate --out DIR [--preset default|paper|tiny] [--seed 0]
+
+Writes DIR in the format of docs/dataset.md: objects.csv with labels from the simulated
+measurement protocols (and the simulator's true values), one HDF5 file per human demonstration,
+ontology.json, manifest.json, and two figures (label distributions, contact sheet).
+
+Deterministic for a seed: every trial draws its randomness from a key folded from the seed and
+the trial's identity, and physics runs in fixed batches of trials, so an interrupted run resumes
+(finished episode files are kept; writes are atomic) and produces the same files as an
+uninterrupted one. Physics and rendering run batched under jit(vmap) on the default JAX device
+(a GPU when there is one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+from tqdm import tqdm
+
+from data_pipeline import figures
+from data_pipeline.dataset_format import (
+    OBJECTS_FILE,
+    atomic_write_bytes,
+    default_episode_id,
+    episode_path,
+    read_objects_table,
+    write_episode,
+    write_manifest,
+    write_objects_table,
+)
+from data_pipeline.ontology import write_ontology
+from vitacphys_jax import contact
+from vitacphys_jax.sim import catalogue, measurement, presets, rollout
+from vitacphys_jax.sim import env as env_lib
+from vitacphys_jax.sim import tactile as tactile_lib
+
+PRE, POST = 5, 30  # frames kept before the detected contact onset, and from it on
+MAX_ATTEMPTS = 3  # a trial whose onset falls outside the simulated span is re-drawn
+KIND_EPISODE, KIND_PINCH = 0, 1
+CALIBRATION_FILE = "cache/sim/tactile_calibration.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class Trial:
+    kind: int  # KIND_EPISODE or KIND_PINCH
+    object_index: int
+    protocol: str  # vertical | shaking | pinch
+    trial: int
+    attempt: int = 0
+
+    def key(self, seed: int) -> jax.Array:
+        k = jax.random.key(seed)
+        for v in (self.kind, self.object_index, env_lib.PROTOCOLS.index(self.protocol), self.trial, self.attempt):
+            k = jax.random.fold_in(k, v)
+        return k
+
+
+def select_objects(preset: presets.GeneratorPreset, seed: int):
+    specs = catalogue.make_catalogue(seed)
+    if preset.per_category is not None:
+        specs = catalogue.subset(specs, preset.per_category)
+    return tuple(specs)
+
+
+def on_gpu() -> bool:
+    return jax.default_backend() not in ("cpu",)
+
+
+def _chunks(items, size):
+    for i in range(0, len(items), size):
+        yield i // size, items[i : i + size]
+
+
+def _run_batch(embodiment, specs, trials, seed, batch, n_frames):
+    """Simulate trials (padded to `batch` with copies of the last one); numpy records."""
+    pad = batch - len(trials)
+    full = list(trials) + [trials[-1]] * pad
+    keys = jax.random.wrap_key_data(np.stack([np.asarray(jax.random.key_data(t.key(seed))) for t in full]))
+    objs = [specs[t.object_index] for t in full]
+    rec = rollout.simulate(embodiment, objs, [t.protocol for t in full], keys, n_frames)
+    return {k: v[: len(trials)] for k, v in rec.items()}, objs[: len(trials)]
+
+
+def choose_batch(counts: list[int], b_max: int) -> int:
+    """The batch size <= b_max that wastes the fewest padded trials over phases of `counts`
+    trials (one compiled physics program serves every phase, so all share one size)."""
+    best = None
+    for b in range(b_max, max(b_max // 2, 1) - 1, -1):
+        waste = sum(-(-n // b) * b - n for n in counts if n)
+        if best is None or waste < best[0]:
+            best = (waste, b)
+    return best[1]
+
+
+def render_trials(embodiment, objs, qpos_BFq, group: int, chunk: int) -> np.ndarray:
+    """Render trials in fixed groups of `group` (padding the last) so one program serves all."""
+    out = []
+    for i in range(0, len(objs), group):
+        part_objs = list(objs[i : i + group])
+        part_q = qpos_BFq[i : i + group]
+        n = len(part_objs)
+        if n < group:
+            part_objs += [part_objs[-1]] * (group - n)
+            part_q = np.concatenate([part_q, np.repeat(part_q[-1:], group - n, axis=0)])
+        out.append(rollout.render(embodiment, part_objs, part_q, chunk)[:n])
+    return np.concatenate(out)
+
+
+def _outcome(rec: dict, b: int, c: int, spec) -> tuple[bool, bool]:
+    """(dropped, over_force) of trial b over its stored clip [c - PRE, c + POST)."""
+    end = c + POST - 1
+    wrist = rec["wrist_pos"][b, :, :3]
+    obj = rec["object_pos"][b]
+    lift_w = wrist[end, 2] - wrist[c, 2]
+    lift_o = obj[end, 2] - obj[c, 2]
+    rel = (obj - wrist)
+    moved = np.linalg.norm(rel[end] - rel[c]) > 0.03
+    dropped = bool((lift_w > 0.02 and lift_o < 0.5 * lift_w) or (lift_w > 0.02 and moved))
+    over = bool(spec.deformable and rec["compression_m"][b, c : end + 1].max() * 1000.0 > spec.crush_mm)
+    return dropped, over
+
+
+def measure_objects(out: Path, specs, preset, seed, batch, progress) -> tuple[list[dict], dict]:
+    """objects.csv rows from the simulated protocols (reused when a complete table exists)."""
+    if (out / OBJECTS_FILE).is_file():
+        rows = read_objects_table(out)
+        if [r["object_id"] for r in rows] == [s.object_id for s in specs]:
+            return rows, {"reused": True}
+    cfg = measurement.MeasurementConfig(n_trials=preset.measurement_trials)
+    tac_cfg = env_lib.EnvConfig().tactile
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 11]))
+    a_3, b_3 = measurement.calibrate_pads(rng, tac_cfg, cfg)
+    atomic_write_bytes(
+        out / CALIBRATION_FILE,
+        (json.dumps({"pads": ["thumb", "index", "middle"], "a_newton": a_3.tolist(), "b_newton": b_3.tolist(),
+                     "true_a_newton": list(tac_cfg.calib_a), "true_b_newton": list(tac_cfg.calib_b)}, indent=1) + "\n").encode(),
+    )
+    trials = [Trial(KIND_PINCH, i, "pinch", k) for i in range(len(specs)) for k in range(cfg.n_trials)]
+    stiff = np.full((len(specs), cfg.n_trials), np.nan)
+    pending = trials
+    for attempt in range(MAX_ATTEMPTS):
+        failed = []
+        chunks = list(_chunks(pending, batch))
+        for _, chunk in tqdm(chunks, desc=f"stiffness pinches{' (retry)' if attempt else ''}", disable=not progress, leave=False):
+            rec, _ = _run_batch(preset.embodiment, specs, chunk, seed, batch, preset.n_frames)
+            for b, t in enumerate(chunk):
+                trial_rng = np.random.default_rng(np.random.SeedSequence([seed, 13, t.object_index, t.trial, t.attempt]))
+                try:
+                    stiff[t.object_index, t.trial] = measurement.stiffness_from_pinch(
+                        trial_rng, rec["tactile"][b], rec["separation_m"][b], a_3, b_3, cfg
+                    )
+                except ValueError:
+                    failed.append(dataclasses.replace(t, attempt=t.attempt + 1))
+        pending = failed
+        if not pending:
+            break
+    if pending:
+        bad = sorted({specs[t.object_index].object_id for t in pending})
+        raise RuntimeError(f"stiffness pinches failed {MAX_ATTEMPTS} times for {bad}")
+    fric = measurement.friction_trials(rng, np.array([s.friction for s in specs]), cfg)
+    if not np.all(np.isfinite(fric)):
+        bad = [specs[i].object_id for i in np.flatnonzero(~np.isfinite(fric).all(axis=1))]
+        raise RuntimeError(f"friction rig: no sliding within the tilt range for {bad}")
+    rows = []
+    for i, spec in enumerate(specs):
+        obj_rng = np.random.default_rng(np.random.SeedSequence([seed, 17, i]))
+        mass = measurement.scale_readings(obj_rng, spec.mass_kg, cfg)
+        rows.append(measurement.object_row(spec, mass, stiff[i], fric[i]))
+    write_objects_table(out, rows)
+    return read_objects_table(out), {"reused": False, "calibration_a": a_3.tolist(), "calibration_b": b_3.tolist()}
+
+
+def episode_trials(specs, preset) -> list[Trial]:
+    return [
+        Trial(KIND_EPISODE, i, protocol, k)
+        for i in range(len(specs))
+        for protocol in preset.protocols
+        for k in range(preset.trials_per_protocol)
+    ]
+
+
+def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | None = None, progress: bool = True,
+             write_figs: bool = True, compile_cache: bool = True) -> dict:
+    """Generate (or resume) a dataset in `out_dir`; returns a summary dict."""
+    preset = presets.get(preset_name)
+    out = Path(out_dir)
+    (out / "episodes").mkdir(parents=True, exist_ok=True)
+    if compile_cache:
+        jax.config.update("jax_compilation_cache_dir", str(out / "cache" / "xla"))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    gpu = on_gpu()
+    chunk = preset.render_chunk_gpu if gpu else preset.render_chunk_cpu
+    specs = select_objects(preset, seed)
+    n_episodes = len(specs) * len(preset.protocols) * preset.trials_per_protocol
+    batch = batch or choose_batch(
+        [len(specs) * preset.measurement_trials, n_episodes], preset.batch_gpu if gpu else preset.batch_cpu
+    )
+    summary = {"preset": preset.name, "seed": seed, "device": jax.devices()[0].device_kind, "objects": len(specs),
+               "batch": batch, "written": 0, "skipped": 0, "dropped": 0, "over_force": 0, "redrawn": 0}
+    t0 = time.time()
+    _, info = measure_objects(out, specs, preset, seed, batch, progress)
+    summary["measure_s"] = time.time() - t0
+    summary["measurements_reused"] = info["reused"]
+    write_ontology(out)
+
+    t1 = time.time()
+    trials = episode_trials(specs, preset)
+    ids = {t: default_episode_id(specs[t.object_index].object_id, t.protocol, t.trial, preset.embodiment) for t in trials}
+    summary["episodes"] = len(trials)
+    physics_s = render_s = write_s = 0.0
+    pending = trials
+    bar = tqdm(total=len(trials), desc="episodes", disable=not progress)
+    for attempt in range(MAX_ATTEMPTS):
+        redraw = []
+        for _, chunk_trials in _chunks(pending, batch):
+            base = {t: dataclasses.replace(t, attempt=0) for t in chunk_trials}
+            todo = [t for t in chunk_trials if not episode_path(out, ids[base[t]]).exists()]
+            summary["skipped"] += len(chunk_trials) - len(todo)
+            bar.update(len(chunk_trials) - len(todo))
+            if not todo:
+                continue
+            ts = time.time()
+            rec, objs = _run_batch(preset.embodiment, specs, chunk_trials, seed, batch, preset.n_frames)
+            onset = np.asarray(contact.detect_onset(rec["tactile"]))
+            physics_s += time.time() - ts
+            keep = [b for b, t in enumerate(chunk_trials) if t in todo and PRE <= onset[b] <= preset.n_frames - POST]
+            for b, t in enumerate(chunk_trials):
+                if t in todo and b not in keep:
+                    redraw.append(dataclasses.replace(t, attempt=t.attempt + 1))
+            if not keep:
+                continue
+            ts = time.time()
+            frames = np.stack([np.arange(onset[b] - PRE, onset[b] + POST) for b in keep])
+            qpos = np.stack([rec["qpos"][b, frames[i]] for i, b in enumerate(keep)])
+            rgb = render_trials(preset.embodiment, [objs[b] for b in keep], qpos, 8 if not gpu else 64, chunk)
+            render_s += time.time() - ts
+            ts = time.time()
+            for i, b in enumerate(keep):
+                t = chunk_trials[b]
+                spec = objs[b]
+                c = int(onset[b])
+                dropped, over = _outcome(rec, b, c, spec)
+                eid = ids[base[t]]
+                write_episode(
+                    episode_path(out, eid),
+                    rgb=rgb[i],
+                    tactile=rec["tactile"][b, frames[i]],
+                    precontact_rgb=rgb[i, :PRE],
+                    timestamps=frames[i].astype(np.float64) / 30.0,
+                    attrs={
+                        "episode_id": eid,
+                        "object_id": spec.object_id,
+                        "protocol": t.protocol,
+                        "embodiment": preset.embodiment,
+                        "trial": t.trial,
+                        "contact_index": PRE,
+                        "fps": 30.0,
+                        "dropped": dropped,
+                        "over_force": over,
+                    },
+                    qpos=rec["hand_qpos"][b, frames[i]].astype(np.float32),
+                    action=rec["action"][b, frames[i]].astype(np.float32),
+                )
+                summary["written"] += 1
+                summary["dropped"] += dropped
+                summary["over_force"] += over
+                bar.update(1)
+            write_s += time.time() - ts
+            bar.set_postfix(dropped=summary["dropped"], over=summary["over_force"])
+        summary["redrawn"] += len(redraw)
+        pending = redraw
+        if not pending:
+            break
+    bar.close()
+    summary["unplaced"] = len(pending)
+    summary.update(episodes_s=time.time() - t1, physics_s=physics_s, render_s=render_s, write_s=write_s)
+    if write_figs:
+        ts = time.time()
+        figures.write_figures(out)
+        summary["figures_s"] = time.time() - ts
+    write_manifest(out)
+    summary["total_s"] = time.time() - t0
+    return summary
+
+
+def print_summary(summary: dict, console: Console | None = None) -> None:
+    console = console or Console()
+    table = Table(title=f"simulated dataset ({summary['preset']}, seed {summary['seed']}, {summary['device']})")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    rows = [
+        ("objects", summary["objects"]),
+        ("episodes planned", summary["episodes"]),
+        ("written now", summary["written"]),
+        ("kept from before", summary["skipped"]),
+        ("dropped (failed grasps, kept)", summary["dropped"]),
+        ("over-force", summary["over_force"]),
+        ("re-drawn (onset outside span)", summary["redrawn"]),
+        ("not placed", summary["unplaced"]),
+        ("measurement time (s)", f"{summary['measure_s']:.1f}" + (" (reused)" if summary["measurements_reused"] else "")),
+        ("physics time (s)", f"{summary['physics_s']:.1f}"),
+        ("render time (s)", f"{summary['render_s']:.1f}"),
+        ("write time (s)", f"{summary['write_s']:.1f}"),
+        ("total time (s)", f"{summary['total_s']:.1f}"),
+    ]
+    for k, v in rows:
+        table.add_row(k, str(v))
+    console.print(table)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Generate a simulated ViTacPhys dataset with the MJX lab.")
+    parser.add_argument("--out", required=True, help="dataset folder to write (resumed if it exists)")
+    parser.add_argument("--preset", default="default", choices=sorted(presets.PRESETS))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--batch", type=int, default=None, help="trials per physics batch (default: preset)")
+    parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument("--no-compile-cache", action="store_true", help="do not keep compiled XLA programs in DIR/cache/xla")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    summary = generate(args.out, args.preset, args.seed, args.batch, progress=not args.quiet,
+                       write_figs=not args.no_figures, compile_cache=not args.no_compile_cache)
+    print_summary(summary)
+    return 0 if summary["unplaced"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

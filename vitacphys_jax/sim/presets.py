@@ -1,0 +1,70 @@
+"""Dataset-generation presets for the simulated lab.
+
+- `paper`: the paper's dataset, 60 objects x 2 protocols x 15 trials = 1,800 human episodes,
+  five measurement trials per property (for a GPU).
+- `default`: all 60 objects, 2 trials per protocol = 240 episodes, five measurement trials;
+  what the main job generates on a 2-core CPU in a few minutes.
+- `tiny`: 3 non-OOD objects per category plus one OOD pair (23 objects), 1 trial per protocol,
+  2 measurement trials; for tests (the held-out split still has objects in every subset).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+@dataclasses.dataclass(frozen=True)
+class GeneratorPreset:
+    """What to generate and in which batches.
+
+    Attributes:
+      per_category: non-OOD objects per category (None: the whole catalogue).
+      trials_per_protocol: demonstrations per object and protocol.
+      protocols: demonstration protocols.
+      measurement_trials: repeats of each label measurement (mass, stiffness, friction).
+      n_frames: simulated 30 Hz frames per trial; contact must fall in [5, n_frames - 30].
+      batch_cpu, batch_gpu: trials per compiled physics batch on each kind of device.
+      render_chunk_cpu, render_chunk_gpu: frames rendered per vectorised step.
+    """
+
+    name: str
+    per_category: int | None
+    trials_per_protocol: int
+    protocols: tuple[str, ...] = ("vertical", "shaking")
+    measurement_trials: int = 5
+    n_frames: int = 54
+    batch_cpu: int = 96
+    batch_gpu: int = 2048
+    render_chunk_cpu: int = 1
+    render_chunk_gpu: int = 1024
+    embodiment: str = "human"
+
+    def __post_init__(self):
+        if self.per_category is not None and self.per_category < 3:
+            raise ValueError(f"preset {self.name}: per_category={self.per_category} must be >= 3 (held-out splits)")
+        if self.trials_per_protocol < 1:
+            raise ValueError(f"preset {self.name}: trials_per_protocol={self.trials_per_protocol} must be >= 1")
+        bad = [p for p in self.protocols if p not in ("vertical", "shaking")]
+        if bad or not self.protocols:
+            raise ValueError(f"preset {self.name}: protocols={self.protocols} must be vertical/shaking")
+        if self.measurement_trials < 2:
+            raise ValueError(f"preset {self.name}: measurement_trials={self.measurement_trials} must be >= 2")
+        if self.n_frames < 45:
+            raise ValueError(f"preset {self.name}: n_frames={self.n_frames} < 45 leaves no room for contact")
+        for key in ("batch_cpu", "batch_gpu", "render_chunk_cpu", "render_chunk_gpu"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"preset {self.name}: {key}={getattr(self, key)} must be >= 1")
+        if self.embodiment not in ("human", "robot"):
+            raise ValueError(f"preset {self.name}: embodiment={self.embodiment!r} not human|robot")
+
+
+PRESETS = {
+    "paper": GeneratorPreset(name="paper", per_category=None, trials_per_protocol=15),
+    "default": GeneratorPreset(name="default", per_category=None, trials_per_protocol=2),
+    "tiny": GeneratorPreset(name="tiny", per_category=3, trials_per_protocol=1, measurement_trials=2, batch_cpu=24),
+}
+
+
+def get(name: str) -> GeneratorPreset:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return PRESETS[name]
