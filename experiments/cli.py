@@ -75,6 +75,7 @@ class Options:
     encoder: Path | None
     flow_processes: int | None
     progress: bool
+    compile_cache: bool
     stop_after_epoch: int | None
     stop_after_steps: int | None
     argv: tuple[str, ...]
@@ -266,6 +267,11 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
         help="training steps per device call (lax.scan; default: by preset)",
     )
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
+    run.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help="do not keep compiled programs in the cache folder (see README)",
+    )
     if script.multi_row:
         run.add_argument(
             "--rows", default=None, help="comma-separated subset of the table's rows (default: all)"
@@ -336,6 +342,7 @@ def parse_options(argv: list[str] | None, script: ScriptSpec) -> Options:
         encoder=args.encoder,
         flow_processes=args.flow_processes,
         progress=not args.no_progress and not os.environ.get("VITACPHYS_NO_PROGRESS"),
+        compile_cache=not args.no_compile_cache,
         stop_after_epoch=args.stop_after_epoch,
         stop_after_steps=args.stop_after_steps,
         argv=tuple(argv),

@@ -29,6 +29,18 @@ def cache_root() -> Path:
     return Path(env).expanduser() if env else Path.home() / ".cache" / "vitacphys-jax"
 
 
+def enable_compilation_cache() -> Path:
+    """Keep compiled XLA programs in `cache_root()/xla`, so that a rerun or a resumed run skips
+    most compilation (JAX's persistent cache, keyed by program, backend and flags)."""
+    import jax
+
+    folder = cache_root() / "xla"
+    folder.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return folder
+
+
 def simulator_available() -> bool:
     """True when the simulated lab's generator (`data_pipeline.generate`) is installed."""
     return importlib.util.find_spec("data_pipeline.generate") is not None
@@ -48,7 +60,9 @@ def _generate(partial: Path, kind: str, progress: bool) -> None:
     if kind == "sim-default":
         from data_pipeline import generate
 
-        generate.main(["--out", str(partial), "--preset", "default"])
+        # compile_cache=False: the generator would point JAX's compilation cache into the
+        # folder about to be renamed; the runner's own cache (enable_compilation_cache) is used.
+        generate.generate(partial, "default", progress=progress, compile_cache=False)
     else:
         from data_pipeline.synthetic import PRESETS, write_synthetic_dataset
 

@@ -105,7 +105,7 @@ def results_summary(spec, options, data, rows_done, timer, complete, device, not
         "title": spec.description,
         "complete": complete,
         "note": note,
-        "command": "python experiments/" + f"{spec.name}.py " + shlex.join(options.argv),
+        "command": shlex.join(["python", f"experiments/{spec.name}.py", *options.argv]),
         "preset": options.preset,
         "device": device,
         "dataset": data.describe(),

@@ -23,7 +23,7 @@ from experiments.run_record import FILE_MODE
 from vitacphys_jax.losses import TASKS
 from vitacphys_jax.ontology import Ontology
 
-CLASS_COLOURS = ("#4c78a8", "#f58518", "#54a24b")
+COLOURS = ("#4c78a8", "#f58518", "#54a24b")
 
 
 def save_figure(fig, path: str | os.PathLike) -> None:
@@ -58,7 +58,7 @@ def training_curves(history: Sequence[dict], path: str | os.PathLike, title: str
     """
     epochs = [h["epoch"] for h in history]
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), layout="constrained")
-    colours = dict(zip(TASKS, CLASS_COLOURS))
+    colours = dict(zip(TASKS, COLOURS))
     for task in TASKS:
         loss = [h["train"].get(f"loss/{task}") for h in history]
         if all(x is not None for x in loss) and epochs:
@@ -96,42 +96,11 @@ def training_curves(history: Sequence[dict], path: str | os.PathLike, title: str
     save_figure(fig, path)
 
 
-def _class_hist(ax, values, boundaries, xlabel, log: bool):
-    v = np.asarray(values, np.float64)
-    edges = (
-        np.geomspace(v.min() * 0.9, v.max() * 1.1, 25)
-        if log
-        else np.linspace(v.min() * 0.95, v.max() * 1.05, 25)
-    )
-    classes = np.searchsorted(np.asarray(boundaries), v, side="right")
-    for c, name in enumerate(("low", "medium", "high")):
-        ax.hist(
-            v[classes == c],
-            bins=edges,
-            color=CLASS_COLOURS[c],
-            label=f"{name} ({np.sum(classes == c)})",
-        )
-    for b in boundaries:
-        ax.axvline(b, color="k", linestyle="--", linewidth=1)
-    if log:
-        ax.set_xscale("log")
-    ax.set(xlabel=xlabel, ylabel="objects")
-    ax.legend(fontsize=8)
-
-
 def label_distributions(
     objects: Sequence[dict], ontology: Ontology, path: str | os.PathLike, title: str = ""
 ) -> None:
-    """Object-level mass, stiffness and friction with the fixed class boundaries (Fig. 3)."""
-    mass = [r["mass_g_mean"] for r in objects]
-    friction = [r["friction_mean"] for r in objects]
-    stiffness = np.log10([r["stiffness_n_per_mm_mean"] for r in objects])
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), layout="constrained")
-    _class_hist(axes[0], mass, ontology.mass_boundaries, "mass (g)", log=True)
-    axes[0].set_title("mass: 3 classes")
-    axes[1].hist(stiffness, bins=20, color="#72b7b2")
-    axes[1].set(xlabel="log10 stiffness (N/mm)", ylabel="objects", title="stiffness (regression)")
-    _class_hist(axes[2], friction, ontology.friction_boundaries, "friction coefficient", log=False)
-    axes[2].set_title("friction: 3 classes")
-    fig.suptitle(title or f"label distributions ({len(objects)} objects; dashed: fixed boundaries)")
-    save_figure(fig, path)
+    """Object-level mass, stiffness and friction with the fixed class boundaries (Fig. 3): the
+    dataset figure of `data_pipeline.figures`, the same one the generator writes."""
+    from data_pipeline.figures import plot_label_distributions
+
+    plot_label_distributions(list(objects), ontology, path, title)

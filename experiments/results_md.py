@@ -12,6 +12,7 @@ with no numbers.
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
@@ -33,6 +34,13 @@ def _run_rows(run_dir: Path, results: dict, config: dict) -> list[dict]:
             }
         )
     return rows
+
+
+def _portable(command: str) -> str:
+    """The command with absolute paths shortened to their last part (RESULTS.md is committed, and
+    machine paths mean nothing elsewhere)."""
+    words = shlex.split(command)
+    return shlex.join(f"<...>/{Path(w).name}" if w.startswith(("/", "~")) else w for w in words)
 
 
 def _fmt(x, metric) -> str:
@@ -87,15 +95,21 @@ def _run_section(run_dir: Path, results: dict, config: dict) -> list[str]:
         )
     )
     phases = ", ".join(f"{k} {v:.0f} s" for k, v in results["phases_s"].items())
+    log = run_dir / "phases.json"
+    invocations = read_json(log) if log.exists() else [{"total_s": results["wall_time_s"]}]
+    total = sum(i["total_s"] for i in invocations)
     dirty = " (with local changes)" if src.get("dirty") else ""
     lines += [
         "",
-        f"- Command: `{results['command']}`",
+        f"- Command: `{_portable(results['command'])}`",
         (
             f"- Device: {dev['label']}; preset `{results['preset']}`; seeds "
             f"{config['seeds']}; epochs {', '.join(map(str, epochs))}"
         ),
-        f"- Wall time: {results['wall_time_s']:.0f} s in the last invocation (phases: {phases})",
+        (
+            f"- Wall time: {total:.0f} s over {len(invocations)} invocation(s); the last one "
+            f"{results['wall_time_s']:.0f} s (phases: {phases})"
+        ),
         (
             f"- Dataset: {ds['kind']}, {ds['episodes']} episodes of {ds['objects']} objects "
             f"({ds['ood_objects']} in OOD pairs), {ds['windows']} windows, manifest sha256 "

@@ -34,6 +34,7 @@ from data_pipeline.dataset_format import DatasetError
 from experiments import plots
 from experiments.cli import INCOMPLETE_EXIT_CODE, Options, ScriptSpec, base_configs, parse_options
 from experiments.data_prep import PreparedData, prepare_data
+from experiments.default_data import enable_compilation_cache
 from experiments.evaluation import evaluate
 from experiments.outputs import (
     phases_log,
@@ -253,6 +254,8 @@ def run_script(
     controls = Controls(
         deadline, options.stop_after_epoch, options.stop_after_steps, options.progress
     )
+    if options.compile_cache:
+        enable_compilation_cache()
     out = options.out
     config_path = out / "config.json"
     if config_path.exists() and not options.resume:

@@ -52,26 +52,11 @@ def dataset(tmp_path_factory):
 
 def common(dataset, out, *extra):
     # Two windows per training and validation episode keep each epoch to a few steps.
-    return [
-        "--data",
-        str(dataset),
-        "--preset",
-        "tiny",
-        "--seeds",
-        "2",
-        "--epochs",
-        "2",
-        "--windows-per-episode",
-        "2",
-        "--val-windows-per-episode",
-        "2",
-        "--out",
-        str(out),
-        "--no-progress",
-        "--flow-processes",
-        "0",
-        *extra,
-    ]
+    fixed = (
+        "--preset tiny --seeds 2 --epochs 2 --windows-per-episode 2 --val-windows-per-episode 2 "
+        "--no-progress --no-compile-cache --flow-processes 0"
+    )
+    return ["--data", str(dataset), "--out", str(out), *fixed.split(), *extra]
 
 
 def run(main, argv):
