@@ -279,31 +279,23 @@ def deform_sizes(layout_: SceneLayout, size_G3: jax.Array, pos_offset_G3: jax.Ar
     return size_G3, pos_offset_G3
 
 
-def render(
+def cast(
     layout_: SceneLayout,
     geom_xpos_G3: jax.Array,
     geom_xmat_G33: jax.Array,
-    geom_size_G3: jax.Array,
+    ext_G3: jax.Array,
+    offset_G3: jax.Array,
+    visible_G: jax.Array,
     cam_pos_3: jax.Array,
-    cam_mat_33: jax.Array,
-    jaw_q2: jax.Array,
-    mats: Materials,
-) -> jax.Array:
-    """One RGB frame `(90, 160, 3)` uint8.
-
-    Args (drawn geoms only, in `layout_.geoms` order): world positions `(G, 3)` and rotation
-      matrices `(G, 3, 3)`, MuJoCo sizes `(G, 3)`; camera position `(3,)` and rotation `(3, 3)`;
-      jaw positions `(2,)`; materials with `(G, ...)` leaves.
-    """
+    rays_P3: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Nearest hit of each ray: (distance `(P,)` (T_MAX if none), position in `layout_.geoms`
+    `(P,)`, local ray origins `(G, 3)`). Extents as `_extent` returns them."""
     types = np.asarray(layout_.types)
-    ext_G3 = _extent(types, geom_size_G3)
-    ext_G3, offset_G3 = deform_sizes(layout_, ext_G3, jnp.zeros_like(ext_G3), jaw_q2)
-    rays_P3 = jnp.asarray(pixel_rays(layout_.fovy)) @ cam_mat_33.T  # world directions
     # Local frames: o = R^T (c - p) - offset, d = R^T ray. The directions are written as
     # broadcast multiply-adds so XLA fuses them into each hit test instead of materialising a
     # (G, P, 3) array per frame (the caster is memory-bound on a CPU).
     o_G3 = jnp.einsum("gji,gj->gi", geom_xmat_G33, cam_pos_3[None, :] - geom_xpos_G3) - offset_G3
-    visible_G = mats.rgba[:, 3] > 0
     order, t_parts = [], []
     for code, fn in _HIT.items():
         (sel,) = np.nonzero(types == code)
@@ -330,6 +322,31 @@ def render(
     n_pix = rays_P3.shape[0]
     init = (jnp.full((n_pix,), T_MAX), jnp.zeros((n_pix,), jnp.int32))
     (t_P, hit_P), _ = jax.lax.scan(nearer, init, (t_GP, ids_G))
+    return t_P, hit_P, o_G3
+
+
+def render(
+    layout_: SceneLayout,
+    geom_xpos_G3: jax.Array,
+    geom_xmat_G33: jax.Array,
+    geom_size_G3: jax.Array,
+    cam_pos_3: jax.Array,
+    cam_mat_33: jax.Array,
+    jaw_q2: jax.Array,
+    mats: Materials,
+) -> jax.Array:
+    """One RGB frame `(90, 160, 3)` uint8.
+
+    Args (drawn geoms only, in `layout_.geoms` order): world positions `(G, 3)` and rotation
+      matrices `(G, 3, 3)`, MuJoCo sizes `(G, 3)`; camera position `(3,)` and rotation `(3, 3)`;
+      jaw positions `(2,)`; materials with `(G, ...)` leaves.
+    """
+    types = np.asarray(layout_.types)
+    ext_G3 = _extent(types, geom_size_G3)
+    ext_G3, offset_G3 = deform_sizes(layout_, ext_G3, jnp.zeros_like(ext_G3), jaw_q2)
+    rays_P3 = jnp.asarray(pixel_rays(layout_.fovy)) @ cam_mat_33.T  # world directions
+    visible_G = mats.rgba[:, 3] > 0
+    t_P, hit_P, o_G3 = cast(layout_, geom_xpos_G3, geom_xmat_G33, ext_G3, offset_G3, visible_G, cam_pos_3, rays_P3)
     # Everything shading needs about the nearest geom -- frame, origin, extent, type, material --
     # picked by a one-hot product (K, G) x (G, P): one dense dot instead of per-pixel gathers,
     # which are slow on a CPU. Rows come out as contiguous (P,) channels.

@@ -171,7 +171,8 @@ def _parts(e: Entry, dims_m, colour: str, rng: np.random.Generator) -> tuple[Vis
                 VisualPart("vis_acc_box", (0.006, 0.012, 0.32 * h), pos=(0.0, d / 2 + 0.010, 0.02 * h), rgba=rgba, gloss=gloss)
             )
         rim = _rgba("silver") if e.material == "brushed steel" else _rgba(colour, shade=0.85)
-        parts.append(VisualPart("vis_acc_cyl_a", (w / 2 + 0.0015, 0.004), pos=(0.0, 0.0, h / 2 - 0.004), rgba=rim, gloss=gloss))
+        # The rim stands 1 mm proud of the body, so their top faces are not coplanar.
+        parts.append(VisualPart("vis_acc_cyl_a", (w / 2 + 0.0015, 0.004), pos=(0.0, 0.0, h / 2 - 0.003), rgba=rim, gloss=gloss))
         if e.look == "glass":
             parts[0] = dataclasses.replace(main, rgba=(0.80, 0.88, 0.90, 1.0), texture="fill", tex_param=0.0, rgba2=(0.8, 0.88, 0.9, 1.0))
         return tuple(parts)

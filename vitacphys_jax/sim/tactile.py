@@ -131,7 +131,7 @@ def pad_forces(mx: mjx.Model, d: mjx.Data, ix: WorldIndex) -> tuple[jax.Array, j
 
 
 def _sdf_box(p_N3, half_3):
-    q_N3 = jnp.abs(p_N3) - half_3
+    q_N3 = jnp.abs(p_N3) - half_3[None, :]
     outside = jnp.linalg.norm(jnp.maximum(q_N3, 0.0), axis=-1)
     inside = jnp.minimum(jnp.max(q_N3, axis=-1), 0.0)
     return outside + inside
@@ -152,9 +152,9 @@ def footprint_sdf(mx: mjx.Model, d: mjx.Data, ix: WorldIndex) -> jax.Array:
     grid_N3 = jnp.asarray(taxel_grid().reshape(-1, 3))
     out = []
     for pad, (gbox, gcap) in zip(ix.pad_geoms, ix.jaw_geoms):
-        world_N3 = d.geom_xpos[pad] + grid_N3 @ d.geom_xmat[pad].T
-        box_N3 = (world_N3 - d.geom_xpos[gbox]) @ d.geom_xmat[gbox]
-        cap_N3 = (world_N3 - d.geom_xpos[gcap]) @ d.geom_xmat[gcap]
+        world_N3 = d.geom_xpos[pad][None, :] + grid_N3 @ d.geom_xmat[pad].T
+        box_N3 = (world_N3 - d.geom_xpos[gbox][None, :]) @ d.geom_xmat[gbox]
+        cap_N3 = (world_N3 - d.geom_xpos[gcap][None, :]) @ d.geom_xmat[gcap]
         sdf_N = jnp.minimum(
             _sdf_box(box_N3, mx.geom_size[gbox]),
             _sdf_capsule(cap_N3, mx.geom_size[gcap][0], mx.geom_size[gcap][1]),

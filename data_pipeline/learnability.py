@@ -1,0 +1,139 @@
+"""Learnability probe of a dataset: can simple classifiers read the labels from touch, from looks?
+
+    python -m data_pipeline.learnability DIR [--folds 5]
+
+Two logistic-regression classifiers (scikit-learn) predict each episode's mass and friction
+class (the dataset's fixed ontology) on held-out objects (grouped cross-validation: every
+object's episodes are in one fold):
+
+- tactile: summary features of the episode's tactile maps only -- levels and changes of the grip
+  signal (sum of the pads' normalised readings S, as in the paper), thumb-versus-fingers force
+  swings, patch size and patch motion;
+- appearance: only the objects.csv appearance columns (shape, size, colour, material, finish,
+  fill), the information a describer of the pre-contact frames has.
+
+For the benchmark to be meaningful, touch must beat looks on mass and friction.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from data_pipeline.dataset_format import episode_path, list_episode_ids, read_episode, read_objects_table
+from data_pipeline.ontology import read_ontology
+from vitacphys_jax import annotation
+
+APPEARANCE_CATEGORICAL = ("appearance_shape", "appearance_color", "appearance_material", "appearance_finish", "appearance_fill")
+
+
+def tactile_features(tactile_T180x40: np.ndarray, contact_index: int) -> np.ndarray:
+    """Summary features of one episode's maps (after contact), `(F,)` float64."""
+    t = np.asarray(tactile_T180x40)[contact_index:]
+    pads = t.reshape(t.shape[0], 3, 60, 40)
+    s_T3 = annotation.mean_active_reading(pads)  # (T, 3)
+    g_T = s_T3.sum(axis=1)
+    area_T = (pads > 0).sum(axis=(2, 3)).sum(axis=1)
+    T = len(g_T)
+    early, late = g_T[2:7].mean(), g_T[T - 10 :].mean()
+    swing = np.std(s_T3[:, 0] - s_T3[:, 1] - s_T3[:, 2]) / (g_T.mean() + 1e-6)
+    rows = np.arange(60)[None, :, None]
+    mass_thumb = pads[:, 0].astype(float)
+    centroid = (mass_thumb * rows).sum(axis=(1, 2)) / np.maximum(mass_thumb.sum(axis=(1, 2)), 1e-6)
+    touching = mass_thumb.sum(axis=(1, 2)) > 0
+    drift = np.ptp(centroid[touching]) if touching.sum() > 1 else 0.0
+    profile = np.log1p(100 * g_T[np.linspace(0, T - 1, 8).round().astype(int)])
+    return np.concatenate(
+        [
+            [np.log1p(100 * late), np.log1p(100 * g_T.max()), np.log1p(100 * early)],
+            [np.log((late + 1e-3) / (early + 1e-3)), swing, np.log1p(area_T[T - 10 :].mean()), drift],
+            [float(np.argmax(g_T)) / T, np.std(np.diff(g_T)) / (g_T.mean() + 1e-6)],
+            profile,
+        ]
+    )
+
+
+def appearance_features(rows: list[dict]) -> dict[str, np.ndarray]:
+    """object_id -> appearance feature vector (one-hot categories, log sizes and volume)."""
+    vocab = {c: sorted({str(r.get(c, "")) for r in rows}) for c in APPEARANCE_CATEGORICAL}
+    out = {}
+    for r in rows:
+        dims = np.array([float(v) for v in str(r["appearance_size_mm"]).split("x")])
+        onehot = [np.array([str(r.get(c, "")) == v for v in vocab[c]], float) for c in APPEARANCE_CATEGORICAL]
+        out[r["object_id"]] = np.concatenate([np.log(dims), [np.log(dims).sum()], *onehot])
+    return out
+
+
+def episode_table(dataset_dir: str | Path):
+    """Features and labels of every episode: (X_tactile, X_appearance, y_mass, y_friction, groups)."""
+    dataset_dir = Path(dataset_dir)
+    rows = read_objects_table(dataset_dir)
+    by_id = {r["object_id"]: r for r in rows}
+    ontology = read_ontology(dataset_dir)
+    looks = appearance_features(rows)
+    xt, xa, ym, yf, groups = [], [], [], [], []
+    for eid in list_episode_ids(dataset_dir):
+        ep = read_episode(episode_path(dataset_dir, eid), fields=("tactile",))
+        attrs = ep["attrs"]
+        obj = by_id[attrs["object_id"]]
+        protocol = float(attrs["protocol"] == "shaking")
+        xt.append(np.concatenate([tactile_features(ep["tactile"], attrs["contact_index"]), [protocol]]))
+        xa.append(np.concatenate([looks[obj["object_id"]], [protocol]]))
+        ym.append(int(ontology.mass_class(obj["mass_g_mean"])))
+        yf.append(int(ontology.friction_class(obj["friction_mean"])))
+        groups.append(obj["object_id"])
+    return np.array(xt), np.array(xa), np.array(ym), np.array(yf), np.array(groups)
+
+
+def heldout_accuracy(X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5, seed: int = 0) -> float:
+    """Mean episode accuracy of a standardised logistic regression over object-grouped folds."""
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.model_selection import GroupKFold
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    objects = np.unique(groups)
+    rng = np.random.default_rng(seed)
+    fold_of = dict(zip(rng.permutation(objects), np.arange(len(objects)) % folds))
+    fold_ids = np.array([fold_of[g] for g in groups])
+    correct = 0
+    for k in range(folds):
+        test = fold_ids == k
+        train = ~test
+        if len(np.unique(y[train])) < 2 or not test.any():
+            continue
+        model = make_pipeline(StandardScaler(), LogisticRegression(C=0.5, max_iter=2000))
+        model.fit(X[train], y[train])
+        correct += (model.predict(X[test]) == y[test]).sum()
+    assert GroupKFold  # grouped by construction above (fold_of maps each object to one fold)
+    return correct / len(y)
+
+
+def probe(dataset_dir: str | Path, folds: int = 5) -> dict:
+    xt, xa, ym, yf, groups = episode_table(dataset_dir)
+    result = {"episodes": len(ym), "objects": len(np.unique(groups))}
+    for name, y in (("mass", ym), ("friction", yf)):
+        result[f"{name}_tactile"] = heldout_accuracy(xt, y, groups, folds)
+        result[f"{name}_appearance"] = heldout_accuracy(xa, y, groups, folds)
+        result[f"{name}_majority"] = float(np.bincount(y).max() / len(y))
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Held-out-object learnability probe (tactile vs appearance).")
+    parser.add_argument("dataset")
+    parser.add_argument("--folds", type=int, default=5)
+    args = parser.parse_args(argv)
+    r = probe(args.dataset, args.folds)
+    print(f"{r['episodes']} episodes of {r['objects']} objects, {args.folds} object-grouped folds")
+    print(f"{'label':10s} {'tactile':>8s} {'appearance':>11s} {'majority':>9s}")
+    for name in ("mass", "friction"):
+        print(f"{name:10s} {r[name + '_tactile']:8.3f} {r[name + '_appearance']:11.3f} {r[name + '_majority']:9.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

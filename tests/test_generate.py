@@ -1,0 +1,104 @@
+"""The dataset generator end to end on the tiny preset: format, labels, resume, determinism,
+figures, and the learnability probe (touch must beat looks on mass and friction)."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from data_pipeline import generate, learnability
+from data_pipeline.dataset_format import episode_path, list_episode_ids, read_episode, read_objects_table
+from data_pipeline.validate import validate_dataset
+from vitacphys_jax import contact
+from vitacphys_jax.sim import presets
+
+pytestmark = [pytest.mark.mjx, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim_tiny")
+    summary = generate.generate(out, "tiny", seed=0, progress=False, compile_cache=False)
+    return out, summary
+
+
+def test_summary_and_counts(tiny):
+    out, summary = tiny
+    preset = presets.get("tiny")
+    n_objects = summary["objects"]
+    assert n_objects == 23
+    assert summary["episodes"] == n_objects * 2 * preset.trials_per_protocol
+    assert summary["written"] == summary["episodes"] and summary["unplaced"] == 0
+    assert len(list_episode_ids(out)) == summary["episodes"]
+    assert (out / "label_distributions.png").stat().st_size > 10_000
+    assert (out / "contact_sheet.png").stat().st_size > 10_000
+
+
+def test_dataset_validates(tiny):
+    out, _ = tiny
+    problems = validate_dataset(out)
+    assert problems == [], "\n".join(map(str, problems))
+
+
+def test_episodes_layout_and_precontact_frames(tiny):
+    out, _ = tiny
+    for eid in list_episode_ids(out):
+        ep = read_episode(episode_path(out, eid))
+        a = ep["attrs"]
+        assert ep["rgb"].shape == (35, 90, 160, 3) and ep["tactile"].shape == (35, 180, 40)
+        assert a["contact_index"] == 5 and a["fps"] == 30.0 and a["embodiment"] == "human"
+        np.testing.assert_array_equal(ep["precontact_rgb"], ep["rgb"][:5])
+        np.testing.assert_allclose(np.diff(ep["timestamps"]), 1 / 30.0, rtol=1e-9)
+        assert ep["qpos"].shape == (35, 6) and ep["action"].shape == (35, 6)
+        # The stored sequence's detected onset is frame 5, and no pre-contact frame reads touch.
+        assert int(contact.detect_onset(ep["tactile"])) == 5
+        assert contact.response(ep["tactile"][:5]).max() <= contact.ContactConfig().threshold
+        assert isinstance(a["dropped"], bool) and isinstance(a["over_force"], bool)
+
+
+def test_labels_come_from_the_measurement_protocols(tiny):
+    out, _ = tiny
+    rows = read_objects_table(out)
+    mass = np.array([[r["mass_g_mean"], r["sim_mass_g"]] for r in rows])
+    np.testing.assert_allclose(mass[:, 0], mass[:, 1], rtol=0.006, atol=0.5)  # scale noise
+    k = np.array([[r["stiffness_n_per_mm_mean"], r["sim_stiffness_n_per_mm"]] for r in rows])
+    assert stats.spearmanr(k[:, 0], k[:, 1]).statistic > 0.9
+    assert np.median(k[:, 0] / k[:, 1]) < 1.0  # contact compliance in series reads lower
+    for r in rows:
+        mu, measured, std = r["sim_friction"], r["friction_mean"], r["friction_std"]
+        assert abs(measured - mu) < 3 * std + 0.2 * mu, r["object_id"]  # two trials only
+        assert r["mass_g_std"] >= 0 and r["stiffness_n_per_mm_std"] > 0
+        assert r["appearance_size_mm"].count("x") == 2
+    # Two 0.1 g readings of a light object may coincide; across objects the scale noise shows.
+    assert np.mean([r["mass_g_std"] > 0 for r in rows]) > 0.5
+
+
+def test_resume_rewrites_only_missing_episodes_identically(tiny):
+    out, _ = tiny
+    ids = list_episode_ids(out)
+    victims = [ids[0], ids[len(ids) // 2]]
+    before = {e: read_episode(episode_path(out, e)) for e in victims}
+    kept = ids[1]
+    kept_mtime = episode_path(out, kept).stat().st_mtime_ns
+    for e in victims:
+        episode_path(out, e).unlink()
+    summary = generate.generate(out, "tiny", seed=0, progress=False, write_figs=False, compile_cache=False)
+    assert summary["measurements_reused"]
+    assert summary["written"] == 2 and summary["skipped"] == len(ids) - 2
+    assert episode_path(out, kept).stat().st_mtime_ns == kept_mtime
+    for e in victims:
+        after = read_episode(episode_path(out, e))
+        for field in ("rgb", "tactile", "qpos", "action", "timestamps"):
+            np.testing.assert_array_equal(after[field], before[e][field], err_msg=f"{e}:{field}")
+        assert after["attrs"] == before[e]["attrs"]
+
+
+def test_learnability_probe_touch_beats_looks(tiny):
+    out, _ = tiny
+    xt, xa, ym, yf, groups = learnability.episode_table(out)
+    assert len(np.unique(groups)) == 23
+    for y in (ym, yf):
+        majority = np.bincount(y).max() / len(y)
+        touch = np.mean([learnability.heldout_accuracy(xt, y, groups, 5, s) for s in range(10)])
+        looks = np.mean([learnability.heldout_accuracy(xa, y, groups, 5, s) for s in range(10)])
+        assert touch > majority
+        assert touch > looks
