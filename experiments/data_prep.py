@@ -47,7 +47,7 @@ class PreparedData:
     loaded: LoadedDataset  # .windows carries the text features
     host: HostTables
     dataset_dir: Path
-    kind: str  # "sim-default", "synthetic-small" or "user"
+    kind: str  # "sim-default" or "user"
     manifest_sha256: str
     text_dim: int
     text_source: dict  # describer and encoder of the text features

@@ -14,7 +14,7 @@ import sys
 
 from experiments.cli import ScriptSpec
 from experiments.runner import run_script
-from experiments.variants import single_protocol
+from experiments.variants import protocol_rows
 
 SPEC = ScriptSpec(
     name="heldout",
@@ -23,15 +23,7 @@ SPEC = ScriptSpec(
 )
 
 
-def rows(options):
-    return (
-        single_protocol(
-            "held_out_object",
-            options.ablation or "none",
-            options.loss or "ordinal",
-            options.weighting or "gradnorm",
-        ),
-    )
+rows = protocol_rows("held_out_object")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,7 +14,7 @@ import sys
 
 from experiments.cli import ScriptSpec
 from experiments.runner import run_script
-from experiments.variants import single_protocol
+from experiments.variants import protocol_rows
 
 SPEC = ScriptSpec(
     name="in_distribution",
@@ -23,15 +23,7 @@ SPEC = ScriptSpec(
 )
 
 
-def rows(options):
-    return (
-        single_protocol(
-            "in_distribution",
-            options.ablation or "none",
-            options.loss or "ordinal",
-            options.weighting or "gradnorm",
-        ),
-    )
+rows = protocol_rows("in_distribution")
 
 
 def main(argv: list[str] | None = None) -> int:

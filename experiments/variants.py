@@ -56,6 +56,23 @@ def single_protocol(protocol: str, ablation: str, head: str, weighting: str) -> 
     )
 
 
+def protocol_rows(protocol: str):
+    """The `rows(options)` function of a one-protocol script: its single row, with the options'
+    --ablation / --loss / --weighting applied."""
+
+    def rows(options) -> tuple[Variant, ...]:
+        return (
+            single_protocol(
+                protocol,
+                options.ablation or "none",
+                options.loss or "ordinal",
+                options.weighting or "gradnorm",
+            ),
+        )
+
+    return rows
+
+
 TABLE2_ROWS = tuple(
     Variant(p, PROTOCOL_LABELS[p], p, paper=TABLE_II[p])
     for p in ("in_distribution", "held_out_object", "one_shot")

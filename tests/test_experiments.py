@@ -344,7 +344,7 @@ def test_default_dataset_is_generated_once_atomically(tmp_path, monkeypatch):
     monkeypatch.setenv("VITACPHYS_CACHE", str(tmp_path / "cache"))
     calls = []
 
-    def fake_generate(partial, kind, progress):
+    def fake_generate(partial, progress):
         calls.append(partial)
         write_synthetic_dataset(partial, PRESETS["tiny"])
 
