@@ -6,7 +6,7 @@ import pytest
 from scipy import stats
 
 from data_pipeline import generate, learnability
-from data_pipeline.dataset_format import episode_path, list_episode_ids, read_episode, read_objects_table
+from data_pipeline.dataset_format import default_episode_id, episode_path, list_episode_ids, read_episode, read_objects_table
 from data_pipeline.validate import validate_dataset
 from vitacphys_jax import contact
 from vitacphys_jax.sim import presets
@@ -75,9 +75,11 @@ def test_labels_come_from_the_measurement_protocols(tiny):
 def test_resume_rewrites_only_missing_episodes_identically(tiny):
     out, _ = tiny
     ids = list_episode_ids(out)
-    victims = [ids[0], ids[len(ids) // 2]]
+    # Both protocols of the first object: one physics batch to redo, so the test stays quick.
+    first = generate.select_objects(presets.get("tiny"), 0)[0].object_id
+    victims = [default_episode_id(first, p, 0) for p in ("vertical", "shaking")]
     before = {e: read_episode(episode_path(out, e)) for e in victims}
-    kept = ids[1]
+    kept = next(e for e in ids if e not in victims)
     kept_mtime = episode_path(out, kept).stat().st_mtime_ns
     for e in victims:
         episode_path(out, e).unlink()
