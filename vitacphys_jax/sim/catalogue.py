@@ -1,9 +1,11 @@
 """The 60-object catalogue: seven categories of everyday objects with known true properties.
 
 Each entry gives a look (shape, size, colour, material, finish, fill) and nominal physical
-properties; a seed jitters sizes and properties (log-normal, a few to fifteen percent) and picks
-colours, so catalogues differ across seeds while keeping each object recognisable. Properties
-spread widely inside every category, and appearance predicts them only loosely: colour is
+properties; a seed jitters sizes (log-normal, sigma 0.04) and, more strongly, the properties a
+camera cannot see (log-normal: mass 0.08 where a fill level shows, up to 0.4 for opaque
+containers, `_mass_spread`; stiffness 0.2, friction 0.28; OOD pairs 0.05, `_HIDDEN_SPREAD`)
+and picks colours, so catalogues differ across seeds while each object stays recognisable.
+Properties spread widely inside every category, and appearance predicts them only loosely: colour is
 random, finish follows friction only part of the time, and six pairs of objects look identical
 while differing in mass, stiffness or friction (tagged `ood_pair`; the two members of a pair share
 every appearance value and every drawn part).

@@ -141,7 +141,8 @@ def desired_forces(plan: Plan, demo: DemoState, state: env_lib.State) -> jax.Arr
     load = jnp.sum(state.obs["pad_load"])
     follow = plan.safety * load / (2.0 * plan.mu_est)
     grip = jnp.minimum(jnp.maximum(plan.f_plan * ramp * demo.boost, follow), plan.f_cap)
-    squeeze = plan.pinch_rate * since
+    # Ramp, then hold at pinch_max: the measurement never squeezes past its pre-yield limit.
+    squeeze = jnp.minimum(plan.pinch_rate * since, plan.pinch_max)
     closed = demo.t_touch >= 0
     # Until every engaged pad touches, a touching finger only keeps a light contact.
     grip = jnp.where(closed, jnp.where(plan.pinch, squeeze, grip), 0.0)

@@ -36,8 +36,8 @@ F_TOUCH = 0.2  # N: a pad counts as touching above this normal force
 class Episode:
     """What a reset needs to know about the object and the protocol (true values).
 
-    half `(3,)` m, mass kg, friction, stiffness N/mm, crush_mm (1e6 for rigid objects), height
-    of the object m, protocol int32 (`PROTOCOLS` index).
+    half `(3,)` m (half extents; the height is 2 half[2]), mass kg, friction, stiffness N/mm,
+    crush_mm (1e6 for rigid objects), protocol int32 (`PROTOCOLS` index).
     """
 
     half: jax.Array
