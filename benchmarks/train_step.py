@@ -33,8 +33,9 @@ from vitacphys_jax.normalization import StiffnessNormalizer
 from vitacphys_jax.sharding import seed_mesh
 
 
-def _flops(compiled) -> float:
-    cost = compiled.cost_analysis()
+def _flops(stage) -> float:
+    """FLOPs of a lowered (or compiled) program by XLA's HLO cost analysis."""
+    cost = stage.cost_analysis()
     if isinstance(cost, (list, tuple)):  # older JAX: one dict per computation
         cost = cost[0]
     return float(cost.get("flops", float("nan"))) if cost else float("nan")
@@ -70,9 +71,13 @@ def bench(
         model_cfg, train_cfg, num_seeds=num_seeds, steps_per_epoch=1000, seed_loop=seed_loop
     )
     t0 = time.perf_counter()
-    compiled = step.lower(states, batch_s).compile()
+    lowered = step.lower(states, batch_s)
+    compiled = lowered.compile()
     compile_s = time.perf_counter() - t0
-    flops = _flops(compiled)
+    # Counted on the lowered program: after GPU compilation, convolutions become cuDNN custom
+    # calls that the cost analysis does not count (it then reports ~2 instead of ~119 GFLOP per
+    # paper-preset window).
+    flops = _flops(lowered)
     for _ in range(warmup):
         states, metrics = step(states, batch_s)
     jax.block_until_ready((states, metrics))
