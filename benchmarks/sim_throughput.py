@@ -40,12 +40,16 @@ def _timed(fn, repeats: int) -> tuple[float, float, object]:
     return first, best, out
 
 
-def bench(batch: int, n_frames: int, render_frames: int, chunk: int, repeats: int, seed: int) -> dict:
+def bench(
+    batch: int, n_frames: int, render_frames: int, chunk: int, repeats: int, seed: int
+) -> dict:
     specs_all = catalogue.make_catalogue(seed)
     specs = [specs_all[i % len(specs_all)] for i in range(batch)]
     protocols = [env.PROTOCOLS[i % 2] for i in range(batch)]
     keys = jax.random.split(jax.random.key(seed), batch)
-    first_p, best_p, rec = _timed(lambda: rollout.simulate("human", specs, protocols, keys, n_frames), repeats)
+    first_p, best_p, rec = _timed(
+        lambda: rollout.simulate("human", specs, protocols, keys, n_frames), repeats
+    )
     qpos = rec["qpos"][:, :render_frames]
     first_r, best_r, _ = _timed(lambda: rollout.render("human", specs, qpos, chunk), repeats)
     return {
@@ -68,21 +72,31 @@ def bench(batch: int, n_frames: int, render_frames: int, chunk: int, repeats: in
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--batches", type=int, nargs="+", default=[64, 128, 256])
-    parser.add_argument("--frames", type=int, default=54, help="30 Hz frames per trial (the generator's)")
+    parser.add_argument(
+        "--frames", type=int, default=54, help="30 Hz frames per trial (the generator's)"
+    )
     parser.add_argument("--render-frames", type=int, default=35, help="frames rendered per trial")
-    parser.add_argument("--chunk", type=int, default=None, help="frames per render step (default: 1 on CPU, 1024 on GPU)")
+    parser.add_argument(
+        "--chunk",
+        type=int,
+        default=None,
+        help="frames per render step (default: 1 on CPU, 1024 on GPU)",
+    )
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     device = jax.devices()[0]
     chunk = args.chunk or (1 if device.platform == "cpu" else 1024)
-    print(f"device: {device.platform} {device.device_kind} (jax {jax.__version__}); render chunk {chunk}", flush=True)
+    print(
+        f"device: {device.platform} {device.device_kind} (jax {jax.__version__}); render chunk {chunk}",
+        flush=True,
+    )
     rows = []
     for b in args.batches:
         try:
             row = bench(b, args.frames, args.render_frames, chunk, args.repeats, args.seed)
-        except Exception as exc:  # out of memory ends the sweep: the previous row was the largest
+        except jax.errors.JaxRuntimeError as exc:  # out of memory: the previous row was the largest
             print(f"B={b}: {type(exc).__name__}: {str(exc)[:200]}", flush=True)
             break
         rows.append(row)
@@ -95,7 +109,9 @@ def main(argv=None) -> int:
         )
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"device": f"{device.platform} {device.device_kind}", "rows": rows}, f, indent=1)
+            json.dump(
+                {"device": f"{device.platform} {device.device_kind}", "rows": rows}, f, indent=1
+            )
     return 0
 
 

@@ -122,7 +122,7 @@ def _run_section(run_dir: Path, results: dict, config: dict) -> list[str]:
     return lines
 
 
-def build(run_dirs: list[Path], argv_text: str) -> str:
+def build(run_dirs: list[Path], argv_text: str, notes: str | None = None) -> str:
     lines = [
         "# Results",
         "",
@@ -153,6 +153,10 @@ def build(run_dirs: list[Path], argv_text: str) -> str:
     if unfinished:
         lines += ["## Unfinished runs", "", *unfinished, ""]
     lines += _finding_lines(evaluate_findings(all_rows))
+    if notes:
+        # Prose kept in git (what is missing, what differs from the paper's set-up); the
+        # numbers above are the only numbers in the file.
+        lines += ["", notes.strip()]
     return "\n".join(lines) + "\n"
 
 
@@ -162,11 +166,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("runs", nargs="+", type=Path, help="run folders (with results.json)")
     parser.add_argument("--out", type=Path, default=Path("RESULTS.md"))
+    parser.add_argument(
+        "--notes", type=Path, default=None, help="markdown appended as is (prose, no numbers)"
+    )
     args = parser.parse_args(argv)
     text = build(
         args.runs,
         " ".join(str(r) for r in args.runs)
-        + (f" --out {args.out}" if args.out != Path("RESULTS.md") else ""),
+        + (f" --out {args.out}" if args.out != Path("RESULTS.md") else "")
+        + (f" --notes {args.notes}" if args.notes else ""),
+        notes=args.notes.read_text() if args.notes else None,
     )
     write_text(args.out, text)
     print(f"wrote {args.out} from {len(args.runs)} run folder(s)")

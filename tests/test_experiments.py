@@ -258,8 +258,12 @@ def test_table2_runs_the_three_protocols(dataset, tmp_path):
     # one-shot has no validation objects; its curves have no validation entries
     assert read(out / "one_shot" / "metrics_seed0.json")["history"][0]["val"] is None
     target = tmp_path / "RESULTS.md"
-    assert results_md.main([str(out), str(tmp_path / "never_run"), "--out", str(target)]) == 0
+    notes = tmp_path / "notes.md"
+    notes.write_text("## Not run yet\n\nThe paper-scale runs.\n")
+    argv = [str(out), str(tmp_path / "never_run"), "--out", str(target), "--notes", str(notes)]
+    assert results_md.main(argv) == 0
     text = target.read_text()
+    assert text.rstrip().endswith("The paper-scale runs.")
     one_shot_acc = results["rows"][2]["mean"]["mass_acc"]
     assert f"{one_shot_acc:.3f}" in text and "never_run: no results.json" in text
     assert "held-out objects are harder than in-distribution episodes" in text

@@ -6,7 +6,13 @@ import pytest
 from scipy import stats
 
 from data_pipeline import generate, learnability
-from data_pipeline.dataset_format import default_episode_id, episode_path, list_episode_ids, read_episode, read_objects_table
+from data_pipeline.dataset_format import (
+    default_episode_id,
+    episode_path,
+    list_episode_ids,
+    read_episode,
+    read_objects_table,
+)
 from data_pipeline.validate import validate_dataset
 from vitacphys_jax import contact
 from vitacphys_jax.sim import presets
