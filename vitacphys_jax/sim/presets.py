@@ -32,7 +32,9 @@ class GeneratorPreset:
     protocols: tuple[str, ...] = ("vertical", "shaking")
     measurement_trials: int = 5
     n_frames: int = 54
-    batch_cpu: int = 96
+    # On XLA's CPU backend, batches of 96 and more trials stalled in the first call (B = 64 takes
+    # ~1 min including compilation); keep CPU batches at most 64 until that is understood.
+    batch_cpu: int = 64
     batch_gpu: int = 2048
     render_chunk_cpu: int = 1
     render_chunk_gpu: int = 1024
