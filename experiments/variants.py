@@ -11,6 +11,7 @@ import dataclasses
 from typing import Any
 
 from experiments.paper_reference import TABLE_II, TABLE_III, TABLE_IV, PaperRow, reference_row
+from vitacphys_jax.config import ABLATIONS
 
 PROTOCOL_LABELS = {
     "in_distribution": "In distribution",
@@ -87,16 +88,8 @@ TABLE3_ROWS = tuple(
         model=(("ablation", ablation),),
         paper=TABLE_III[ablation],
     )
-    for ablation in (
-        "no_tactile_content",
-        "no_visual_content",
-        "no_visual_flow",
-        "no_tactile_flow",
-        "no_flow",
-        "text_only",
-        "no_text",
-        "none",
-    )
+    # The paper lists the ablations in the config's order and the full model last.
+    for ablation in (*ABLATIONS[1:], "none")
 )
 
 # Table IV: manual (equal) weights, DWA, cross entropy (with GradNorm), ours (ordinal + GradNorm).

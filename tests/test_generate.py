@@ -72,7 +72,7 @@ def test_labels_come_from_the_measurement_protocols(tiny):
     for r in rows:
         mu, measured, std = r["sim_friction"], r["friction_mean"], r["friction_std"]
         assert abs(measured - mu) < 3 * std + 0.2 * mu, r["object_id"]  # two trials only
-        assert r["mass_g_std"] >= 0 and r["stiffness_n_per_mm_std"] > 0
+        assert r["stiffness_n_per_mm_std"] > 0
         assert r["appearance_size_mm"].count("x") == 2
     # Two 0.1 g readings of a light object may coincide; across objects the scale noise shows.
     assert np.mean([r["mass_g_std"] > 0 for r in rows]) > 0.5

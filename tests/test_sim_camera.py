@@ -26,6 +26,18 @@ def _scene(spec, jaw=(0.0, 0.0)):
     return m, d
 
 
+def _pose_args(m, d, geoms, last):
+    """The drawn geoms' poses and sizes, the camera pose, then `last` (jaws or visibility)."""
+    return (
+        jnp.asarray(d.geom_xpos[geoms]),
+        jnp.asarray(d.geom_xmat[geoms].reshape(-1, 3, 3)),
+        jnp.asarray(m.geom_size[geoms]),
+        jnp.asarray(d.cam_xpos[0]),
+        jnp.asarray(d.cam_xmat[0].reshape(3, 3)),
+        jnp.asarray(last),
+    )
+
+
 @pytest.fixture(scope="module")
 def caster():
     lay = camera.layout("human")
@@ -47,14 +59,7 @@ def test_hits_match_mj_ray(caster, object_id):
     spec = next(s for s in catalogue.make_catalogue(0) if s.object_id == object_id)
     m, d = _scene(spec)
     visible = m.geom_rgba[geoms, 3] > 0
-    t, hit, rays = run(
-        jnp.asarray(d.geom_xpos[geoms]),
-        jnp.asarray(d.geom_xmat[geoms].reshape(-1, 3, 3)),
-        jnp.asarray(m.geom_size[geoms]),
-        jnp.asarray(d.cam_xpos[0]),
-        jnp.asarray(d.cam_xmat[0].reshape(3, 3)),
-        jnp.asarray(visible),
-    )
+    t, hit, rays = run(*_pose_args(m, d, geoms, visible))
     t, hit, rays = np.asarray(t), np.asarray(hit), np.asarray(rays, np.float64)
     mine = np.where(t < camera.T_MAX, geoms[hit], -1)
     group = np.zeros(6, np.uint8)
@@ -86,14 +91,7 @@ def test_squeezed_object_looks_narrower():
     counts = []
     for jaw in ((0.0, 0.0), (0.006, 0.006)):
         m, d = _scene(spec, jaw)
-        img_args = (
-            jnp.asarray(d.geom_xpos[geoms]),
-            jnp.asarray(d.geom_xmat[geoms].reshape(-1, 3, 3)),
-            jnp.asarray(m.geom_size[geoms]),
-            jnp.asarray(d.cam_xpos[0]),
-            jnp.asarray(d.cam_xmat[0].reshape(3, 3)),
-            jnp.asarray(jaw),
-        )
+        img_args = _pose_args(m, d, geoms, jaw)
         ext = camera._extent(np.asarray(lay.types), img_args[2])
         ext, off = camera.deform_sizes(lay, ext, jnp.zeros_like(ext), img_args[5])
         rays = jnp.asarray(camera.pixel_rays(lay.fovy)) @ img_args[4].T
@@ -110,14 +108,7 @@ def test_render_is_deterministic_and_shaded():
     geoms = np.array(lay.geoms)
     m, d = _scene(spec)
     mats = jax.tree_util.tree_map(lambda x: x[0], camera.materials("human", [spec]))
-    args = (
-        jnp.asarray(d.geom_xpos[geoms]),
-        jnp.asarray(d.geom_xmat[geoms].reshape(-1, 3, 3)),
-        jnp.asarray(m.geom_size[geoms]),
-        jnp.asarray(d.cam_xpos[0]),
-        jnp.asarray(d.cam_xmat[0].reshape(3, 3)),
-        jnp.zeros(2),
-    )
+    args = _pose_args(m, d, geoms, np.zeros(2))
     a = np.asarray(camera.render(lay, *args, mats))
     b = np.asarray(camera.render(lay, *args, mats))
     assert np.array_equal(a, b)
