@@ -49,6 +49,33 @@ def _peak_memory(device) -> tuple[float, str]:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, "host RSS peak"
 
 
+def setup(preset, num_seeds, dtype, batch, overrides, seed_loop="auto"):
+    """(jitted step, states, batch) of a preset: S seeds, random device-resident windows."""
+    model_cfg = model_preset(preset, **{**overrides, "compute_dtype": dtype})
+    train_cfg = train_preset(preset, batch_size=batch, num_seeds=num_seeds)
+    keys = jax.random.split(jax.random.key(0), num_seeds)
+    norms = StiffnessNormalizer(jnp.zeros(num_seeds), jnp.ones(num_seeds))
+    states = train.init_train_states(model_cfg, train_cfg, keys, norms, steps_per_epoch=1000)
+    batches = [random_batch(s, model_cfg, batch) for s in range(num_seeds)]
+    batch_s = jax.tree.map(lambda *xs: jnp.stack(xs), *batches)
+    step = train.make_train_step(
+        model_cfg, train_cfg, num_seeds=num_seeds, steps_per_epoch=1000, seed_loop=seed_loop
+    )
+    return step, states, batch_s
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """`FIELD=VALUE` strings -> {field: literal value (or the string itself)}."""
+    overrides = {}
+    for item in items:
+        field, _, value = item.partition("=")
+        try:
+            overrides[field] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            overrides[field] = value
+    return overrides
+
+
 def bench(
     preset: str,
     num_seeds: int,
@@ -60,16 +87,7 @@ def bench(
     peak_tflops: float,
     seed_loop: str = "auto",
 ) -> dict:
-    model_cfg = model_preset(preset, **{**overrides, "compute_dtype": dtype})
-    train_cfg = train_preset(preset, batch_size=batch, num_seeds=num_seeds)
-    keys = jax.random.split(jax.random.key(0), num_seeds)
-    norms = StiffnessNormalizer(jnp.zeros(num_seeds), jnp.ones(num_seeds))
-    states = train.init_train_states(model_cfg, train_cfg, keys, norms, steps_per_epoch=1000)
-    batches = [random_batch(s, model_cfg, batch) for s in range(num_seeds)]
-    batch_s = jax.tree.map(lambda *xs: jnp.stack(xs), *batches)
-    step = train.make_train_step(
-        model_cfg, train_cfg, num_seeds=num_seeds, steps_per_epoch=1000, seed_loop=seed_loop
-    )
+    step, states, batch_s = setup(preset, num_seeds, dtype, batch, overrides, seed_loop)
     t0 = time.perf_counter()
     lowered = step.lower(states, batch_s)
     compiled = lowered.compile()
@@ -78,13 +96,14 @@ def bench(
     # calls that the cost analysis does not count (it then reports ~2 instead of ~119 GFLOP per
     # paper-preset window).
     flops = _flops(lowered)
+    # The compiled program itself: calling `step` would compile a second time.
     for _ in range(warmup):
-        states, metrics = step(states, batch_s)
+        states, metrics = compiled(states, batch_s)
     jax.block_until_ready((states, metrics))
     times = []
     for _ in range(steps):
         t0 = time.perf_counter()
-        states, metrics = step(states, batch_s)
+        states, metrics = compiled(states, batch_s)
         jax.block_until_ready(metrics)
         times.append(time.perf_counter() - t0)
     train.check_finite(metrics)
@@ -148,13 +167,7 @@ def main(argv=None) -> int:
         f"(jax {jax.__version__})",
         flush=True,
     )
-    overrides = {}
-    for item in args.set:
-        field, _, value = item.partition("=")
-        try:
-            overrides[field] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            overrides[field] = value
+    overrides = parse_overrides(args.set)
     rows = []
     for num_seeds in [int(s) for s in args.seeds.split(",")]:
         for dtype in args.dtypes.split(","):

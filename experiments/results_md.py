@@ -29,11 +29,25 @@ def _run_rows(run_dir: Path, results: dict, config: dict) -> list[dict]:
             {
                 **r,
                 "payload_flat": flatten(payload),
-                "source": f"{run_dir.name}/{r['key']} ({results['preset']}, "
-                f"{results['device']['label']})",
+                "name": f"{run_dir.name}/{r['key']}",
+                "context": f"({results['preset']}, {results['device']['label']})",
             }
         )
     return rows
+
+
+def _unique_rows(rows: list[dict]) -> list[dict]:
+    """One row per training (fingerprint), named by every table it appears in, with a source."""
+    by_run: dict = {}
+    for r in rows:
+        key = r.get("fingerprint") or id(r)
+        if key in by_run:
+            by_run[key]["names"].append(r["name"])
+        else:
+            by_run[key] = {**r, "names": [r["name"]]}
+    return [
+        {**r, "source": f"{' = '.join(r['names'])} {r['context']}"} for r in by_run.values()
+    ]
 
 
 def _portable(command: str) -> str:
@@ -152,7 +166,7 @@ def build(run_dirs: list[Path], argv_text: str, notes: str | None = None) -> str
         all_rows += _run_rows(d, results, config)
     if unfinished:
         lines += ["## Unfinished runs", "", *unfinished, ""]
-    lines += _finding_lines(evaluate_findings(all_rows))
+    lines += _finding_lines(evaluate_findings(_unique_rows(all_rows)))
     if notes:
         # Prose kept in git (what is missing, what differs from the paper's set-up); the
         # numbers above are the only numbers in the file.

@@ -68,7 +68,7 @@ from experiments.training import (
     train_seeds,
 )
 from experiments.variants import Variant
-from vitacphys_jax.config import ModelConfig, TrainConfig
+from vitacphys_jax.config import EXECUTION_FIELDS, ModelConfig, TrainConfig
 
 DEFAULT_VAL_CAP = 8  # validation windows per episode when training takes every window
 
@@ -116,7 +116,9 @@ def plan_rows(
             "protocol": v.protocol,
             "seeds": seeds,
             "ood": options.ood,
-            "model": dataclasses.asdict(model),
+            "model": {
+                k: x for k, x in dataclasses.asdict(model).items() if k not in EXECUTION_FIELDS
+            },
             "train": dataclasses.asdict(train),
             "scan_steps": options.scan_steps,
             "dataset_manifest_sha256": data.manifest_sha256,
@@ -167,7 +169,10 @@ def run_row(
         done = read_json(result_path)
         if done.get("complete") and done.get("fingerprint") == p.fingerprint:
             log(f"[{p.variant.key}] already finished: reusing {result_path}")
-            return done
+            # Same fingerprint, same training; the names and the paper's reference row are the
+            # current table's (a finished row may be shared, e.g. Table IV's "ours" and Table II's
+            # held-out row).
+            return {**done, "key": p.variant.key, "label": p.variant.label, "paper": p.paper}
     splits = [data.loaded.split(p.variant.protocol, s, options.ood) for s in seeds]
     plan = plan_epochs(data.host, [s.train for s in splits], p.train, options.scan_steps)
     val_cap = options.val_windows_per_episode

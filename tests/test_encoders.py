@@ -57,3 +57,85 @@ def test_removed_stream_has_no_parameters():
     flow = jnp.zeros((1, 14, 180, 40, 2), jnp.float16)
     variables = jax.eval_shape(lambda: enc.init(jax.random.key(0), None, flow, False))
     assert set(variables["params"]) == {"motion", "proj", "gru"}
+
+
+def _numpy_gru(p, x_BxTxD):
+    """Cho et al. 2014 GRU, h0 = 0, in Flax's parameterisation (biases on the input side, and on
+    the candidate's hidden side)."""
+
+    def dense(name, v):
+        return v @ np.asarray(p[name]["kernel"]) + np.asarray(p[name].get("bias", 0.0))
+
+    sigmoid = lambda v: 1.0 / (1.0 + np.exp(-v))
+    h = np.zeros((x_BxTxD.shape[0], np.asarray(p["hn"]["kernel"]).shape[0]))
+    states = []
+    for t in range(x_BxTxD.shape[1]):
+        x = x_BxTxD[:, t]
+        r = sigmoid(dense("ir", x) + dense("hr", h))
+        z = sigmoid(dense("iz", x) + dense("hz", h))
+        n = np.tanh(dense("in", x) + r * dense("hn", h))
+        h = (1.0 - z) * n + z * h
+        states.append(h)
+    return np.stack(states, axis=1)
+
+
+def test_gru_matches_numpy_recurrence_looped_or_unrolled():
+    rng = np.random.default_rng(1)
+    flow = jnp.asarray(rng.normal(size=(2, 14, 180, 40, 2)), jnp.float16)
+    outs, captured = [], {}
+    for unroll in (1, 14):
+        enc = ModalityEncoder(
+            False, True, (4,), (1,), stream_dim=6, model_dim=5, downscale=5, rnn_unroll=unroll
+        )
+        variables = enc.init(jax.random.key(0), None, flow, False)
+        out, state = enc.apply(
+            variables, None, flow, False, capture_intermediates=lambda m, _: m.name == "proj"
+        )
+        outs.append(np.asarray(out))
+        captured = state["intermediates"]["proj"]["__call__"][0]
+    np.testing.assert_allclose(outs[0], outs[1], rtol=1e-6, atol=1e-6)
+    want = _numpy_gru(variables["params"]["gru"], np.asarray(captured, np.float64))
+    np.testing.assert_allclose(outs[0], want, rtol=1e-5, atol=1e-5)
+
+
+def test_space_to_depth_stem_equals_the_strided_convolution():
+    from vitacphys_jax.encoders import stem_space_to_depth
+
+    rng = np.random.default_rng(2)
+    for shape in [(3, 90, 160, 3), (2, 36, 8, 1), (1, 18, 32, 2)]:
+        x = rng.normal(size=shape).astype(np.float32)
+        k = rng.normal(size=(7, 7, shape[-1], 5)).astype(np.float32)
+        want = jax.lax.conv_general_dilated(
+            x,
+            k,
+            (2, 2),
+            ((3, 3), (3, 3)),
+            dimension_numbers=("NHWC", "HWIO", "NHWC"),
+            precision="highest",
+        )
+        # Hand-rolled reference on one output pixel (row 1, col 2): the 7x7 window at 2*1-3, 2*2-3.
+        xp = np.pad(x, ((0, 0), (3, 3), (3, 3), (0, 0)))
+        pixel = np.einsum("nhwc,hwcf->nf", xp[:, 2:9, 4:11], k)
+        got = jax.jit(lambda a, b: stem_space_to_depth(a, b))(x, k)
+        assert got.shape == want.shape == (shape[0], shape[1] // 2, shape[2] // 2, 5)
+        np.testing.assert_allclose(np.asarray(want)[:, 1, 2], pixel, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+
+
+def test_stem_forms_share_parameters_and_outputs():
+    from vitacphys_jax.encoders import Stem
+
+    x = jnp.asarray(np.random.default_rng(3).normal(size=(2, 90, 160, 3)), jnp.float32)
+    direct, folded = Stem(8), Stem(8, space_to_depth=True)
+    variables = direct.init(jax.random.key(0), x)
+    assert jax.tree.map(jnp.shape, variables) == jax.tree.map(
+        jnp.shape, folded.init(jax.random.key(0), x)
+    )
+    np.testing.assert_allclose(
+        folded.apply(variables, x), direct.apply(variables, x), rtol=1e-4, atol=1e-4
+    )
+    # odd sizes fall back to the strided convolution
+    odd = x[:, :89]
+    assert (
+        folded.apply(variables, odd).shape == direct.apply(variables, odd).shape == (2, 45, 80, 8)
+    )

@@ -226,6 +226,10 @@ def test_existing_run_needs_resume_and_resume_needs_the_same_settings(held, data
     code, _, err = run(heldout.main, common(dataset, held["out"], "--resume"))
     assert code == 0 and "already finished" in err
     assert _per_seed(held["out"]) == read(held["out"] / "row_result.json")["per_seed"]
+    # speed-only settings (config.EXECUTION_FIELDS) are not part of what a checkpoint depends on
+    fast = ("--set", "model.rnn_unroll=14", "--set", "model.space_to_depth_stem=True")
+    code, _, err = run(heldout.main, common(dataset, held["out"], "--resume", *fast))
+    assert code == 0 and "already finished" in err
 
 
 def test_bad_data_folder_fails_with_the_validators_messages(dataset, tmp_path):

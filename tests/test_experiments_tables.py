@@ -229,3 +229,18 @@ def test_options_resolve_to_configs_and_fixed_options_are_refused(capsys):
         parse_options(["--set", "model.nonexistent=1"], ScriptSpec("x", "x"))
     assert parse_options([], ScriptSpec("x", "x")).preset == "cpu"  # no GPU in the test-suite
     assert not math.isnan(0.0)
+
+
+def test_a_training_shared_by_several_tables_is_checked_once():
+    from experiments.results_md import _unique_rows
+
+    rows = [
+        {"name": "heldout/held_out_object", "context": "(cpu, CPU)", "fingerprint": "f1"},
+        {"name": "ablation_losses/manual", "context": "(cpu, CPU)", "fingerprint": "f2"},
+        {"name": "ablation_losses/ours", "context": "(cpu, CPU)", "fingerprint": "f1"},
+    ]
+    got = _unique_rows(rows)
+    assert [r["source"] for r in got] == [
+        "heldout/held_out_object = ablation_losses/ours (cpu, CPU)",
+        "ablation_losses/manual (cpu, CPU)",
+    ]

@@ -29,6 +29,9 @@ ABLATIONS = (
     "text_only",
     "no_text",
 )
+# ModelConfig fields that change how the model computes, not what: same parameters, same sums up
+# to rounding. A checkpoint does not depend on them, so runs resume across a change of them.
+EXECUTION_FIELDS = ("rnn_unroll", "space_to_depth_stem")
 HEADS = ("ordinal", "ce")
 COMPUTE_DTYPES = ("float32", "bfloat16")
 TASK_WEIGHTINGS = ("gradnorm", "manual", "dwa")
@@ -86,6 +89,11 @@ class ModelConfig:
         model (flows are also divided by it, since they are in pixels); must divide 90, 160, 180, 40.
       compute_dtype: "float32" or "bfloat16" for convolutions and matmuls (parameters stay float32).
       dropout_rate: dropout on F_fused before the heads (the paper does not mention dropout).
+      rnn_unroll: GRU time steps per loop iteration (>= 14 removes the loop). Same numbers; a
+        speed setting, because every loop iteration costs the GPU a round of small kernels.
+      space_to_depth_stem: compute each ResNet's 7x7 stride-2 stem as a 4x4 convolution on
+        2x2-folded input (`encoders.stem_space_to_depth`). Same parameters and sums; a speed
+        setting for GPUs, whose convolution kernels are slow on 1-3 input channels.
     """
 
     resnet_widths: tuple[int, ...] = (64, 128, 256, 512)
@@ -103,6 +111,8 @@ class ModelConfig:
     input_downscale: int = 1
     compute_dtype: str = "float32"
     dropout_rate: float = 0.0
+    rnn_unroll: int = 1
+    space_to_depth_stem: bool = False
 
     def __post_init__(self):
         if not isinstance(self.resnet_widths, tuple) or not self.resnet_widths:
@@ -126,6 +136,7 @@ class ModelConfig:
             "text_proj_dim",
             "text_heads",
             "input_downscale",
+            "rnn_unroll",
         ):
             _positive_int(name, getattr(self, name))
         if not isinstance(self.head_hidden, int) or self.head_hidden < 0:

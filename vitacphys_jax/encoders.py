@@ -51,6 +51,56 @@ class BasicBlock(nn.Module):
         return nn.relu(shortcut + y)
 
 
+def stem_space_to_depth(x_NxHxWxC: jax.Array, kernel_7x7xCxF: jax.Array) -> jax.Array:
+    """The ResNet stem, a 7x7 stride-2 convolution with padding 3, as a 4x4 stride-1 convolution.
+
+    Padding by 3 and folding each 2x2 pixel block into channels turns the strided 7x7 convolution
+    over C channels into a dense 4x4 one over 4C channels (the kernel zero-padded to 8x8 and folded
+    alike): the same sums, but GPU convolution kernels run the few-channel stems (C = 1, 2, 3)
+    several times faster in this form. H and W must be even. (N, H, W, C) -> (N, H/2, W/2, F).
+    """
+    n, h, w, c = x_NxHxWxC.shape
+    f = kernel_7x7xCxF.shape[-1]
+    if kernel_7x7xCxF.shape[:3] != (7, 7, c) or h % 2 or w % 2:
+        raise ValueError(
+            f"space-to-depth stem needs a (7, 7, {c}, F) kernel and even H, W; got kernel "
+            f"{kernel_7x7xCxF.shape} on input {x_NxHxWxC.shape}"
+        )
+    x = jnp.pad(x_NxHxWxC, ((0, 0), (3, 3), (3, 3), (0, 0)))
+    hh, ww = (h + 6) // 2, (w + 6) // 2
+    x = x.reshape(n, hh, 2, ww, 2, c).transpose(0, 1, 3, 2, 4, 5).reshape(n, hh, ww, 4 * c)
+    k = jnp.pad(kernel_7x7xCxF, ((0, 1), (0, 1), (0, 0), (0, 0)))
+    k = k.reshape(4, 2, 4, 2, c, f).transpose(0, 2, 1, 3, 4, 5).reshape(4, 4, 4 * c, f)
+    return jax.lax.conv_general_dilated(
+        x, k, (1, 1), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC")
+    )
+
+
+class Stem(nn.Module):
+    """7x7 stride-2 convolution without bias (padding 3), optionally computed by space-to-depth.
+
+    Its parameter is the 7x7 kernel either way ("kernel", as nn.Conv names it, with nn.Conv's
+    initialiser), so the two forms are interchangeable on the same parameters.
+    """
+
+    features: int
+    space_to_depth: bool = False
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_NxHxWxC: jax.Array) -> jax.Array:
+        c = x_NxHxWxC.shape[-1]
+        kernel = self.param(
+            "kernel", nn.initializers.lecun_normal(), (7, 7, c, self.features), jnp.float32
+        )
+        x, kernel = x_NxHxWxC.astype(self.dtype), kernel.astype(self.dtype)
+        if self.space_to_depth and x.shape[1] % 2 == 0 and x.shape[2] % 2 == 0:
+            return stem_space_to_depth(x, kernel)
+        return jax.lax.conv_general_dilated(
+            x, kernel, (2, 2), ((3, 3), (3, 3)), dimension_numbers=("NHWC", "HWIO", "NHWC")
+        )
+
+
 class ResNet(nn.Module):
     """ResNet of basic blocks on (N, H, W, C) images -> (N, widths[-1]) pooled features.
 
@@ -61,18 +111,11 @@ class ResNet(nn.Module):
     widths: tuple[int, ...]
     blocks: tuple[int, ...]
     dtype: Any = jnp.float32
+    space_to_depth_stem: bool = False
 
     @nn.compact
     def __call__(self, x_NxHxWxC: jax.Array, train: bool) -> jax.Array:
-        x = nn.Conv(
-            self.widths[0],
-            (7, 7),
-            (2, 2),
-            padding=((3, 3), (3, 3)),
-            use_bias=False,
-            dtype=self.dtype,
-            name="stem",
-        )(x_NxHxWxC.astype(self.dtype))
+        x = Stem(self.widths[0], self.space_to_depth_stem, self.dtype, name="stem")(x_NxHxWxC)
         x = nn.BatchNorm(
             use_running_average=not train,
             momentum=0.9,
@@ -108,12 +151,16 @@ class Stream(nn.Module):
     blocks: tuple[int, ...]
     out_dim: int
     dtype: Any = jnp.float32
+    space_to_depth_stem: bool = False
 
     @nn.compact
     def __call__(self, x_BxTxHxWxC: jax.Array, train: bool) -> jax.Array:
         b, t = x_BxTxHxWxC.shape[:2]
         x_NxHxWxC = x_BxTxHxWxC.reshape(b * t, *x_BxTxHxWxC.shape[2:])
-        feat_NxC = ResNet(self.widths, self.blocks, self.dtype, name="resnet")(x_NxHxWxC, train)
+        resnet = ResNet(
+            self.widths, self.blocks, self.dtype, self.space_to_depth_stem, name="resnet"
+        )
+        feat_NxC = resnet(x_NxHxWxC, train)
         feat_BxTxC = feat_NxC.reshape(b, t, -1)
         return nn.relu(nn.Dense(self.out_dim, dtype=self.dtype, name="proj")(feat_BxTxC))
 
@@ -135,6 +182,8 @@ class ModalityEncoder(nn.Module):
     model_dim: int
     downscale: int = 1
     dtype: Any = jnp.float32
+    rnn_unroll: int = 1
+    space_to_depth_stem: bool = False
 
     @nn.compact
     def __call__(self, frames: jax.Array | None, flow: jax.Array | None, train: bool) -> jax.Array:
@@ -146,22 +195,33 @@ class ModalityEncoder(nn.Module):
             content = frames[:, 1:].astype(jnp.float32) / 255.0
             content = downscale(content, self.downscale).astype(self.dtype)
             parts.append(
-                Stream(self.widths, self.blocks, self.stream_dim, self.dtype, name="content")(
-                    content, train
-                )
+                Stream(
+                    self.widths,
+                    self.blocks,
+                    self.stream_dim,
+                    self.dtype,
+                    self.space_to_depth_stem,
+                    name="content",
+                )(content, train)
             )
         if self.use_motion:
             # Flow is in pixels of the full-size frame; pooling shrinks pixels by the same factor.
             motion = downscale(flow.astype(jnp.float32), self.downscale) / self.downscale
             parts.append(
-                Stream(self.widths, self.blocks, self.stream_dim, self.dtype, name="motion")(
-                    motion.astype(self.dtype), train
-                )
+                Stream(
+                    self.widths,
+                    self.blocks,
+                    self.stream_dim,
+                    self.dtype,
+                    self.space_to_depth_stem,
+                    name="motion",
+                )(motion.astype(self.dtype), train)
             )
         z_BxTxD = nn.Dense(self.model_dim, dtype=self.dtype, name="proj")(
             jnp.concatenate(parts, axis=-1)
         )
         gru = nn.RNN(
-            nn.GRUCell(self.model_dim, dtype=self.dtype, param_dtype=jnp.float32, name="gru")
+            nn.GRUCell(self.model_dim, dtype=self.dtype, param_dtype=jnp.float32, name="gru"),
+            unroll=self.rnn_unroll,
         )
         return gru(z_BxTxD).astype(jnp.float32)

@@ -125,6 +125,8 @@ class ViTacPhys(nn.Module):
             "model_dim": cfg.model_dim,
             "downscale": cfg.input_downscale,
             "dtype": dtype,
+            "rnn_unroll": cfg.rnn_unroll,
+            "space_to_depth_stem": cfg.space_to_depth_stem,
         }
         if cfg.uses_visual_tactile:
             self.visual = ModalityEncoder(

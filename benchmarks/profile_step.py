@@ -1,0 +1,158 @@
+"""Where the training step's time goes: a profiler trace of the jitted step, summarised by kernel.
+
+Traces --steps calls of the same step that `benchmarks/train_step.py` times, reads the trace that
+JAX writes in the Perfetto JSON format, and prints, per device stream, the busy time per step and
+its share of the wall time (the rest is launch gaps and host work), time per kernel class
+(convolution, matmul, XLA fusion, copy, ...) and the top kernels with their HLO op names.
+
+    python benchmarks/profile_step.py --preset paper --seeds 1 --dtype bfloat16 --set text_dim=384
+    python benchmarks/profile_step.py --preset tiny --steps 3   # CPU: host threads only
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import gzip
+import json
+import os
+import sys
+import tempfile
+import time
+
+import jax
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from train_step import parse_overrides, setup
+
+# Substrings of kernel names, checked in order; the first match names the class.
+KERNEL_CLASSES = (
+    ("convolution", ("conv", "fprop", "dgrad", "wgrad", "implicit", "xmma_", "cudnn")),
+    ("matmul", ("gemm", "cublas", "cutlass", "matmul", "dot")),
+    ("copy/transpose", ("memcpy", "memset", "copy", "transpose")),
+    ("reduction", ("reduce", "reduction")),
+    ("fusion", ("fusion", "loop_", "input_", "wrapped_")),
+)
+
+
+def kernel_class(name: str) -> str:
+    lowered = name.lower()
+    for label, keys in KERNEL_CLASSES:
+        if any(k in lowered for k in keys):
+            return label
+    return "other"
+
+
+def load_trace(log_dir: str) -> list[dict]:
+    paths = sorted(glob.glob(os.path.join(log_dir, "plugins", "profile", "*", "*.trace.json.gz")))
+    paths = paths or sorted(
+        glob.glob(os.path.join(log_dir, "**", "perfetto_trace.json.gz"), recursive=True)
+    )
+    if not paths:
+        raise FileNotFoundError(f"no trace JSON under {log_dir}")
+    with gzip.open(paths[-1], "rt") as f:
+        data = json.load(f)
+    return data["traceEvents"] if isinstance(data, dict) else data
+
+
+def summarise(events: list[dict], num_steps: int, wall_s: float, top: int) -> dict:
+    """Per (process, thread): busy time per step, by kernel class and by kernel (top N)."""
+    procs, threads = {}, {}
+    for e in events:
+        if e.get("ph") != "M":
+            continue
+        if e.get("name") == "process_name":
+            procs[e["pid"]] = e["args"]["name"]
+        elif e.get("name") == "thread_name":
+            threads[(e["pid"], e["tid"])] = e["args"]["name"]
+    per_thread: dict = collections.defaultdict(lambda: collections.defaultdict(float))
+    hlo_of: dict = {}
+    for e in events:
+        if e.get("ph") != "X":
+            continue
+        key = (procs.get(e["pid"], str(e["pid"])), threads.get((e["pid"], e.get("tid")), "?"))
+        per_thread[key][e["name"]] += e.get("dur", 0.0)
+        args = e.get("args") or {}
+        for field in ("hlo_op", "long_name", "tf_op"):
+            if field in args:
+                hlo_of.setdefault(e["name"], str(args[field])[:90])
+                break
+    out = {"wall_ms_per_step": 1e3 * wall_s / num_steps, "threads": []}
+    for (proc, thread), kernels in per_thread.items():
+        busy_us = sum(kernels.values())
+        classes = collections.Counter()
+        for name, us in kernels.items():
+            classes[kernel_class(name)] += us
+        ranked = sorted(kernels.items(), key=lambda kv: -kv[1])[:top]
+        out["threads"].append(
+            {
+                "process": proc,
+                "thread": thread,
+                "busy_ms_per_step": busy_us / 1e3 / num_steps,
+                "classes_ms_per_step": {k: v / 1e3 / num_steps for k, v in classes.most_common()},
+                "top": [
+                    {
+                        "name": name[:110],
+                        "ms_per_step": us / 1e3 / num_steps,
+                        "hlo": hlo_of.get(name, ""),
+                    }
+                    for name, us in ranked
+                ],
+            }
+        )
+    out["threads"].sort(key=lambda t: -t["busy_ms_per_step"])
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--preset", default="paper", choices=("paper", "cpu", "tiny"))
+    parser.add_argument("--batch", type=int, default=32)
+    parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--dtype", default="bfloat16", choices=("float32", "bfloat16"))
+    parser.add_argument("--steps", type=int, default=5, help="traced steps")
+    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--top", type=int, default=25, help="kernels listed per stream")
+    parser.add_argument("--threads", type=int, default=4, help="busiest streams/threads listed")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    parser.add_argument("--seed-loop", default="auto")
+    parser.add_argument("--trace-dir", default=None, help="keep the raw trace here")
+    parser.add_argument("--json", default=None, help="also write the summary to this JSON file")
+    args = parser.parse_args(argv)
+
+    device = jax.devices()[0]
+    print(f"device: {device.platform} {device.device_kind} (jax {jax.__version__})", flush=True)
+    step, states, batch = setup(
+        args.preset, args.seeds, args.dtype, args.batch, parse_overrides(args.set), args.seed_loop
+    )
+    for _ in range(args.warmup):
+        states, metrics = step(states, batch)
+    jax.block_until_ready((states, metrics))
+    log_dir = args.trace_dir or tempfile.mkdtemp(prefix="vitacphys-trace-")
+    with jax.profiler.trace(log_dir):
+        t0 = time.perf_counter()
+        for _ in range(args.steps):
+            states, metrics = step(states, batch)
+        jax.block_until_ready((states, metrics))
+        wall = time.perf_counter() - t0
+    summary = summarise(load_trace(log_dir), args.steps, wall, args.top)
+    summary.update(device=f"{device.platform} {device.device_kind}", config=vars(args))
+    print(f"wall {summary['wall_ms_per_step']:.2f} ms/step over {args.steps} traced steps")
+    for t in summary["threads"][: args.threads]:
+        share = 100 * t["busy_ms_per_step"] / summary["wall_ms_per_step"]
+        print(
+            f"\n{t['process']} | {t['thread']}: busy {t['busy_ms_per_step']:.2f} ms/step ({share:.0f}% of wall)"
+        )
+        print("  " + ", ".join(f"{k} {v:.2f}" for k, v in t["classes_ms_per_step"].items()))
+        for k in t["top"]:
+            print(f"  {k['ms_per_step']:8.3f} ms  {k['name']:<110} {k['hlo']}")
+    if args.json:
+        with open(args.json + ".tmp", "w") as f:
+            json.dump(summary, f, indent=1)
+        os.replace(args.json + ".tmp", args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
