@@ -31,7 +31,7 @@ ABLATIONS = (
 )
 # ModelConfig fields that change how the model computes, not what: same parameters, same sums up
 # to rounding. A checkpoint does not depend on them, so runs resume across a change of them.
-EXECUTION_FIELDS = ("rnn_unroll", "space_to_depth_stem")
+EXECUTION_FIELDS = ("rnn_unroll", "space_to_depth_stem", "max_pool_by_slices")
 HEADS = ("ordinal", "ce")
 COMPUTE_DTYPES = ("float32", "bfloat16")
 TASK_WEIGHTINGS = ("gradnorm", "manual", "dwa")
@@ -94,6 +94,10 @@ class ModelConfig:
       space_to_depth_stem: compute each ResNet's 7x7 stride-2 stem as a 4x4 convolution on
         2x2-folded input (`encoders.stem_space_to_depth`). Same parameters and sums; a speed
         setting for GPUs, whose convolution kernels are slow on 1-3 input channels.
+      max_pool_by_slices: each ResNet's 3x3 max pool as the maximum of nine strided slices
+        (`encoders.max_pool_3x3_s2`): same values; gradients split at ties instead of going to one
+        element, which after the ReLU only happens at zero, where no gradient flows. A GPU speed
+        setting (its backward pass avoids a scatter).
     """
 
     resnet_widths: tuple[int, ...] = (64, 128, 256, 512)
@@ -113,6 +117,7 @@ class ModelConfig:
     dropout_rate: float = 0.0
     rnn_unroll: int = 1
     space_to_depth_stem: bool = False
+    max_pool_by_slices: bool = False
 
     def __post_init__(self):
         if not isinstance(self.resnet_widths, tuple) or not self.resnet_widths:
@@ -247,7 +252,9 @@ class TrainConfig:
 
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
-    "paper": ModelConfig(),
+    # The GRU unrolled: 11% faster steps on one H200 (BENCHMARKS.md, "Where the paper-preset
+    # step's time goes"); the cpu preset keeps the loop so that RESULTS.md's CPU runs reproduce.
+    "paper": ModelConfig(rnn_unroll=14),
     # Sized by measurement on 2 shared CPU cores (BENCHMARKS.md, "Predictor core"): an eighth of
     # the paper's widths on inputs average-pooled by 5 (visual 18x32, tactile 36x8) keeps every
     # component and trains 3 vmapped seeds at about 20 windows/s even on a loaded machine; with

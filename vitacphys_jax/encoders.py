@@ -76,6 +76,25 @@ def stem_space_to_depth(x_NxHxWxC: jax.Array, kernel_7x7xCxF: jax.Array) -> jax.
     )
 
 
+def max_pool_3x3_s2(x_NxHxWxC: jax.Array) -> jax.Array:
+    """3x3 stride-2 max pooling with padding 1, as the maximum of nine strided slices.
+
+    The forward values are nn.max_pool's. The gradient differs only at ties, which it splits
+    evenly (nn.max_pool's select-and-scatter gives it all to one element); after a ReLU the ties
+    are at zero, where the ReLU passes no gradient anyway. On GPUs the backward pass is a fused
+    elementwise kernel instead of a slow scatter. (N, H, W, C) -> (N, ceil(H/2), ceil(W/2), C).
+    """
+    n, h, w, c = x_NxHxWxC.shape
+    ho, wo = (h - 1) // 2 + 1, (w - 1) // 2 + 1
+    x = jnp.pad(x_NxHxWxC, ((0, 0), (1, 1), (1, 1), (0, 0)), constant_values=-jnp.inf)
+    out = None
+    for di in range(3):
+        for dj in range(3):
+            part = x[:, di : di + 2 * ho - 1 : 2, dj : dj + 2 * wo - 1 : 2]
+            out = part if out is None else jnp.maximum(out, part)
+    return out
+
+
 class Stem(nn.Module):
     """7x7 stride-2 convolution without bias (padding 3), optionally computed by space-to-depth.
 
@@ -112,6 +131,7 @@ class ResNet(nn.Module):
     blocks: tuple[int, ...]
     dtype: Any = jnp.float32
     space_to_depth_stem: bool = False
+    max_pool_by_slices: bool = False
 
     @nn.compact
     def __call__(self, x_NxHxWxC: jax.Array, train: bool) -> jax.Array:
@@ -123,7 +143,10 @@ class ResNet(nn.Module):
             dtype=self.dtype,
             name="stem_norm",
         )(x)
-        x = nn.max_pool(nn.relu(x), (3, 3), (2, 2), padding=((1, 1), (1, 1)))
+        if self.max_pool_by_slices:
+            x = max_pool_3x3_s2(nn.relu(x))
+        else:
+            x = nn.max_pool(nn.relu(x), (3, 3), (2, 2), padding=((1, 1), (1, 1)))
         for stage, (width, num_blocks) in enumerate(zip(self.widths, self.blocks)):
             for block in range(num_blocks):
                 strides = 2 if stage > 0 and block == 0 else 1
@@ -152,13 +175,19 @@ class Stream(nn.Module):
     out_dim: int
     dtype: Any = jnp.float32
     space_to_depth_stem: bool = False
+    max_pool_by_slices: bool = False
 
     @nn.compact
     def __call__(self, x_BxTxHxWxC: jax.Array, train: bool) -> jax.Array:
         b, t = x_BxTxHxWxC.shape[:2]
         x_NxHxWxC = x_BxTxHxWxC.reshape(b * t, *x_BxTxHxWxC.shape[2:])
         resnet = ResNet(
-            self.widths, self.blocks, self.dtype, self.space_to_depth_stem, name="resnet"
+            self.widths,
+            self.blocks,
+            self.dtype,
+            self.space_to_depth_stem,
+            self.max_pool_by_slices,
+            name="resnet",
         )
         feat_NxC = resnet(x_NxHxWxC, train)
         feat_BxTxC = feat_NxC.reshape(b, t, -1)
@@ -184,6 +213,7 @@ class ModalityEncoder(nn.Module):
     dtype: Any = jnp.float32
     rnn_unroll: int = 1
     space_to_depth_stem: bool = False
+    max_pool_by_slices: bool = False
 
     @nn.compact
     def __call__(self, frames: jax.Array | None, flow: jax.Array | None, train: bool) -> jax.Array:
@@ -201,6 +231,7 @@ class ModalityEncoder(nn.Module):
                     self.stream_dim,
                     self.dtype,
                     self.space_to_depth_stem,
+                    self.max_pool_by_slices,
                     name="content",
                 )(content, train)
             )
@@ -214,6 +245,7 @@ class ModalityEncoder(nn.Module):
                     self.stream_dim,
                     self.dtype,
                     self.space_to_depth_stem,
+                    self.max_pool_by_slices,
                     name="motion",
                 )(motion.astype(self.dtype), train)
             )

@@ -127,6 +127,7 @@ class ViTacPhys(nn.Module):
             "dtype": dtype,
             "rnn_unroll": cfg.rnn_unroll,
             "space_to_depth_stem": cfg.space_to_depth_stem,
+            "max_pool_by_slices": cfg.max_pool_by_slices,
         }
         if cfg.uses_visual_tactile:
             self.visual = ModalityEncoder(
