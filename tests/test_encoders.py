@@ -158,3 +158,28 @@ def test_max_pool_by_slices_matches_flax_values_and_gradients_without_ties():
         g_ref = jax.grad(lambda v: jnp.sum(ref(v) * w))(x)
         g = jax.grad(lambda v: jnp.sum(max_pool_3x3_s2(v) * w))(x)
         np.testing.assert_allclose(g, g_ref, rtol=1e-6, atol=1e-6)
+
+
+def test_speed_settings_compute_the_same_encoder():
+    # config.EXECUTION_FIELDS together, in training mode: same outputs, same parameter gradients.
+    rng = np.random.default_rng(5)
+    frames = jnp.asarray(rng.integers(0, 256, size=(2, 15, 180, 40, 1)), jnp.uint8)
+    flow = jnp.asarray(rng.normal(size=(2, 14, 180, 40, 2)), jnp.float32)
+    sizes = dict(widths=(4, 8), blocks=(1, 1), stream_dim=6, model_dim=5, downscale=5)
+    plain = ModalityEncoder(True, True, **sizes)
+    fast = ModalityEncoder(
+        True, True, **sizes, rnn_unroll=14, space_to_depth_stem=True, max_pool_by_slices=True
+    )
+    variables = plain.init(jax.random.key(0), frames, flow, False)
+
+    def loss(model, params):
+        out, _ = model.apply(
+            {**variables, "params": params}, frames, flow, True, mutable=["batch_stats"]
+        )
+        return jnp.sum(jnp.sin(out)), out
+
+    (l0, out0), g0 = jax.value_and_grad(lambda p: loss(plain, p), has_aux=True)(variables["params"])
+    (l1, out1), g1 = jax.value_and_grad(lambda p: loss(fast, p), has_aux=True)(variables["params"])
+    np.testing.assert_allclose(out1, out0, rtol=1e-4, atol=1e-5)
+    for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g0)):
+        np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-5)

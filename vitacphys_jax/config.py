@@ -252,9 +252,11 @@ class TrainConfig:
 
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
-    # The GRU unrolled: 11% faster steps on one H200 (BENCHMARKS.md, "Where the paper-preset
-    # step's time goes"); the cpu preset keeps the loop so that RESULTS.md's CPU runs reproduce.
-    "paper": ModelConfig(rnn_unroll=14),
+    # GPU speed settings (same parameters and sums): the GRU unrolled, 11% faster steps on one
+    # H200, then the stems by space-to-depth and the max pools by slices, 11% more (BENCHMARKS.md,
+    # "Where the paper-preset step's time goes"). The cpu preset keeps the plain forms, in which
+    # RESULTS.md's CPU runs were made, so that they reproduce.
+    "paper": ModelConfig(rnn_unroll=14, space_to_depth_stem=True, max_pool_by_slices=True),
     # Sized by measurement on 2 shared CPU cores (BENCHMARKS.md, "Predictor core"): an eighth of
     # the paper's widths on inputs average-pooled by 5 (visual 18x32, tactile 36x8) keeps every
     # component and trains 3 vmapped seeds at about 20 windows/s even on a loaded machine; with
