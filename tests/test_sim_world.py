@@ -167,3 +167,15 @@ def test_object_spec_validation(specs):
         dataclasses.replace(base, friction=0.0)
     with pytest.raises(ValueError, match="texture"):
         objects.VisualPart("vis_main_box", (0.01, 0.01, 0.01), texture="plaid")
+
+
+def test_cpu_batches_above_the_deadlock_limit_are_refused():
+    import dataclasses
+
+    import pytest
+
+    from vitacphys_jax.sim import presets
+
+    assert presets.get("default").batch_cpu <= presets.CPU_BATCH_LIMIT
+    with pytest.raises(ValueError, match="batch_cpu=96 exceeds 64.*deadlocks"):
+        dataclasses.replace(presets.get("default"), batch_cpu=96)

@@ -12,6 +12,16 @@ from __future__ import annotations
 
 import dataclasses
 
+# Physics batches on XLA's CPU backend deadlock above this size with jaxlib 0.10.2: MJX's Newton
+# solver factorises one Hessian per trial (batched LAPACK Cholesky); from some batch size on, the
+# Cholesky kernel splits its batch into tasks on XLA's intra-op thread pool and blocks until they
+# finish, and when as many of those kernels run at once as the pool has threads (two on a 2-core
+# machine), every thread waits and none runs a task (native stacks: all pool threads in
+# BlockingCounter::Wait under jax::ParallelBatchMap / lapack_spotrf_ffi, at 0% CPU). B = 64 runs;
+# B = 96 hangs in its first call. Seen on 2 cores; more cores need more concurrent kernels to hang.
+CPU_BATCH_LIMIT = 64
+
+
 @dataclasses.dataclass(frozen=True)
 class GeneratorPreset:
     """What to generate and in which batches.
@@ -32,9 +42,7 @@ class GeneratorPreset:
     protocols: tuple[str, ...] = ("vertical", "shaking")
     measurement_trials: int = 5
     n_frames: int = 54
-    # On XLA's CPU backend, batches of 96 and more trials stalled in the first call (B = 64 takes
-    # ~1 min including compilation); keep CPU batches at most 64 until that is understood.
-    batch_cpu: int = 64
+    batch_cpu: int = CPU_BATCH_LIMIT
     batch_gpu: int = 2048
     render_chunk_cpu: int = 1
     render_chunk_gpu: int = 1024
@@ -55,6 +63,11 @@ class GeneratorPreset:
         for key in ("batch_cpu", "batch_gpu", "render_chunk_cpu", "render_chunk_gpu"):
             if getattr(self, key) < 1:
                 raise ValueError(f"preset {self.name}: {key}={getattr(self, key)} must be >= 1")
+        if self.batch_cpu > CPU_BATCH_LIMIT:
+            raise ValueError(
+                f"preset {self.name}: batch_cpu={self.batch_cpu} exceeds {CPU_BATCH_LIMIT}, above "
+                "which XLA's CPU backend deadlocks in MJX's batched Cholesky (see CPU_BATCH_LIMIT)"
+            )
         if self.embodiment not in ("human", "robot"):
             raise ValueError(f"preset {self.name}: embodiment={self.embodiment!r} not human|robot")
 
