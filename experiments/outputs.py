@@ -120,6 +120,12 @@ def table_markdown(spec, results: dict) -> str:
     """The run's table in the paper's layout, legend, command, device, wall time and dataset."""
     first = "Setting" if spec.name in SETTING_SCRIPTS else "Experiment"
     ds = results["dataset"]
+    wall = f"{results['wall_time_s']:.0f} s"
+    if results.get("invocations", 1) > 1:  # resumed: the time of every invocation counts
+        wall = (
+            f"{results['wall_time_all_invocations_s']:.0f} s over {results['invocations']} "
+            f"invocations (this one {wall})"
+        )
     return "\n".join(
         [
             f"## {spec.description}",
@@ -131,7 +137,7 @@ def table_markdown(spec, results: dict) -> str:
             f"Command: `{results['command']}`  ",
             (
                 f"Preset: {results['preset']}; device: "
-                f"{results['device']['label']}; wall time {results['wall_time_s']:.0f} s  "
+                f"{results['device']['label']}; wall time {wall}  "
             ),
             (
                 f"Dataset: {ds['kind']} ({ds['episodes']} episodes, {ds['objects']} objects, "

@@ -352,10 +352,13 @@ def run_script(
         )
         return INCOMPLETE_EXIT_CODE
     results = results_summary(spec, options, data, rows_done, timer, True, device)
+    invocations = phases_log(out, timer)
+    results["invocations"] = len(invocations)
+    results["wall_time_all_invocations_s"] = sum(i["total_s"] for i in invocations)
     write_json(out / "results.json", results)
     md = table_markdown(spec, results)
     print(md)
     write_text(out / "table.md", md)
-    write_json(out / "phases.json", phases_log(out, timer))
+    write_json(out / "phases.json", invocations)
     print(summary_text(results))
     return 0

@@ -198,6 +198,7 @@ def test_resume_after_an_epoch_ends_with_the_uninterrupted_metrics(held, dataset
     assert code == 0, err[-2000:]
     assert "resumed from step" in err
     assert _per_seed(out) == _per_seed(held["out"])
+    assert "over 2 invocations (this one" in (out / "table.md").read_text()
     assert (
         read(out / "metrics_seed1.json")["history"][0]["train"]
         == read(held["out"] / "metrics_seed1.json")["history"][0]["train"]
