@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -44,7 +43,6 @@ from data_pipeline.ontology import write_ontology
 from vitacphys_jax import contact
 from vitacphys_jax.sim import catalogue, measurement, presets, rollout
 from vitacphys_jax.sim import env as env_lib
-from vitacphys_jax.sim import tactile as tactile_lib
 
 PRE, POST = 5, 30  # frames kept before the detected contact onset, and from it on
 MAX_ATTEMPTS = 3  # a trial whose onset falls outside the simulated span is re-drawn

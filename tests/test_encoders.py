@@ -155,8 +155,8 @@ def test_max_pool_by_slices_matches_flax_values_and_gradients_without_ties():
 
         np.testing.assert_array_equal(max_pool_3x3_s2(x), ref(x))
         w = jnp.asarray(rng.normal(size=ref(x).shape), jnp.float32)
-        g_ref = jax.grad(lambda v: jnp.sum(ref(v) * w))(x)
-        g = jax.grad(lambda v: jnp.sum(max_pool_3x3_s2(v) * w))(x)
+        g_ref = jax.grad(lambda v, w=w: jnp.sum(ref(v) * w))(x)
+        g = jax.grad(lambda v, w=w: jnp.sum(max_pool_3x3_s2(v) * w))(x)
         np.testing.assert_allclose(g, g_ref, rtol=1e-6, atol=1e-6)
 
 

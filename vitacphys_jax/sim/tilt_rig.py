@@ -24,7 +24,6 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from vitacphys_jax.sim import world
 
 RIG_TIMESTEP = 0.004  # s
 # Soft contacts creep under a tangential load below the friction limit (a solver artefact, not
