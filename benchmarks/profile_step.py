@@ -1,7 +1,7 @@
 """Where the training step's time goes: a profiler trace of the jitted step, summarised by kernel.
 
 Traces --steps calls of the same step that `benchmarks/train_step.py` times, reads the trace that
-JAX writes in the Perfetto JSON format, and prints, per device stream, the busy time per step and
+JAX writes in the Chrome trace-event JSON format, and prints, per device stream, the busy time per step and
 its share of the wall time (the rest is launch gaps and host work), time per kernel class
 (convolution, matmul, XLA fusion, copy, ...) and the top kernels with their HLO op names.
 
@@ -46,9 +46,6 @@ def kernel_class(name: str) -> str:
 
 def load_trace(log_dir: str) -> list[dict]:
     paths = sorted(glob.glob(os.path.join(log_dir, "plugins", "profile", "*", "*.trace.json.gz")))
-    paths = paths or sorted(
-        glob.glob(os.path.join(log_dir, "**", "perfetto_trace.json.gz"), recursive=True)
-    )
     if not paths:
         raise FileNotFoundError(f"no trace JSON under {log_dir}")
     with gzip.open(paths[-1], "rt") as f:

@@ -20,7 +20,6 @@ import jax
 import numpy as np
 
 from vitacphys_jax.sim import catalogue, env, rollout, world
-from vitacphys_jax.sim.presets import CPU_BATCH_LIMIT
 
 
 def _peak_gib() -> float | None:
@@ -95,12 +94,11 @@ def main(argv=None) -> int:
     )
     rows = []
     for b in args.batches:
-        if device.platform == "cpu" and b > CPU_BATCH_LIMIT:
-            print(f"B={b}: skipped, above {CPU_BATCH_LIMIT} the CPU backend deadlocks "
-                  "(vitacphys_jax.sim.presets.CPU_BATCH_LIMIT)", flush=True)
-            continue
         try:
             row = bench(b, args.frames, args.render_frames, chunk, args.repeats, args.seed)
+        except ValueError as exc:  # a batch the CPU backend cannot run (CPU_BATCH_LIMIT)
+            print(f"B={b}: skipped: {exc}", flush=True)
+            continue
         except jax.errors.JaxRuntimeError as exc:  # out of memory: the previous row was the largest
             print(f"B={b}: {type(exc).__name__}: {str(exc)[:200]}", flush=True)
             break

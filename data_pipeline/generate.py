@@ -202,9 +202,6 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
     chunk = preset.render_chunk_gpu if gpu else preset.render_chunk_cpu
     specs = select_objects(preset, seed)
     n_episodes = len(specs) * len(preset.protocols) * preset.trials_per_protocol
-    if batch is not None and not gpu and batch > presets.CPU_BATCH_LIMIT:
-        raise ValueError(f"--batch {batch}: on the CPU at most {presets.CPU_BATCH_LIMIT} trials per physics "
-                         "batch, above which XLA's CPU backend deadlocks (vitacphys_jax.sim.presets)")
     batch = batch or choose_batch(
         [len(specs) * preset.measurement_trials, n_episodes], preset.batch_gpu if gpu else preset.batch_cpu
     )

@@ -179,3 +179,17 @@ def test_cpu_batches_above_the_deadlock_limit_are_refused():
     assert presets.get("default").batch_cpu <= presets.CPU_BATCH_LIMIT
     with pytest.raises(ValueError, match="batch_cpu=96 exceeds 64.*deadlocks"):
         dataclasses.replace(presets.get("default"), batch_cpu=96)
+
+
+def test_simulate_refuses_cpu_batches_that_would_deadlock():
+    import jax
+    import pytest
+
+    from vitacphys_jax.sim import presets, rollout
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("the limit is the CPU backend's")
+    n = presets.CPU_BATCH_LIMIT + 1
+    # refused before any model is built, so placeholder trials suffice
+    with pytest.raises(ValueError, match=f"batch of {n} trials on the CPU.*deadlocks"):
+        rollout.simulate("human", [None] * n, ["vertical"] * n, None, 54)

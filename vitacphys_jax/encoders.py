@@ -219,36 +219,25 @@ class ModalityEncoder(nn.Module):
     def __call__(self, frames: jax.Array | None, flow: jax.Array | None, train: bool) -> jax.Array:
         if not (self.use_content or self.use_motion):
             raise ValueError("a modality encoder needs at least one of its two streams")
+        stream = functools.partial(
+            Stream,
+            self.widths,
+            self.blocks,
+            self.stream_dim,
+            self.dtype,
+            self.space_to_depth_stem,
+            self.max_pool_by_slices,
+        )
         parts = []
         if self.use_content:
             # Dropped before the ResNet, not after: identical result, a fifteenth less work.
             content = frames[:, 1:].astype(jnp.float32) / 255.0
             content = downscale(content, self.downscale).astype(self.dtype)
-            parts.append(
-                Stream(
-                    self.widths,
-                    self.blocks,
-                    self.stream_dim,
-                    self.dtype,
-                    self.space_to_depth_stem,
-                    self.max_pool_by_slices,
-                    name="content",
-                )(content, train)
-            )
+            parts.append(stream(name="content")(content, train))
         if self.use_motion:
             # Flow is in pixels of the full-size frame; pooling shrinks pixels by the same factor.
             motion = downscale(flow.astype(jnp.float32), self.downscale) / self.downscale
-            parts.append(
-                Stream(
-                    self.widths,
-                    self.blocks,
-                    self.stream_dim,
-                    self.dtype,
-                    self.space_to_depth_stem,
-                    self.max_pool_by_slices,
-                    name="motion",
-                )(motion.astype(self.dtype), train)
-            )
+            parts.append(stream(name="motion")(motion.astype(self.dtype), train))
         z_BxTxD = nn.Dense(self.model_dim, dtype=self.dtype, name="proj")(
             jnp.concatenate(parts, axis=-1)
         )

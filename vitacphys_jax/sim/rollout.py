@@ -21,7 +21,7 @@ from mujoco import mjx
 from vitacphys_jax.sim import camera
 from vitacphys_jax.sim import demonstrator
 from vitacphys_jax.sim import env as env_lib
-from vitacphys_jax.sim import world
+from vitacphys_jax.sim import presets, world
 
 
 def episodes_from_specs(specs, protocols) -> env_lib.Episode:
@@ -116,7 +116,15 @@ def simulate(embodiment: str, specs, protocols, keys, n_frames: int, beliefs=Non
         are drawn around these values instead of the true ones), e.g. to provoke a too-weak grip.
     Returns:
       dict of `(B, n_frames, ...)` numpy arrays (see `trial`).
+    Raises:
+      ValueError: B > presets.CPU_BATCH_LIMIT on XLA's CPU backend, where such batches deadlock.
     """
+    if jax.default_backend() == "cpu" and len(specs) > presets.CPU_BATCH_LIMIT:
+        raise ValueError(
+            f"a physics batch of {len(specs)} trials on the CPU: above {presets.CPU_BATCH_LIMIT}, "
+            "XLA's CPU backend deadlocks in MJX's batched Cholesky (see "
+            "vitacphys_jax.sim.presets.CPU_BATCH_LIMIT); use smaller batches"
+        )
     mx = world.mjx_model(embodiment)
     fields = world.object_model_fields(embodiment, specs)
     mx_b, in_axes = world.batched_model(mx, fields)
