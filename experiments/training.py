@@ -9,14 +9,16 @@
   in); a seed with fewer windows repeats the start of its shuffled epoch to fill its batches.
 - After each chunk the losses are checked (NonFiniteLossError names step, seed and task; the last
   good checkpoint stays on disk). After each epoch: validation (if the split has any), and an
-  orbax checkpoint. A time budget stops the run cleanly between chunks, with a checkpoint, so
-  that `--resume` continues mid-epoch; the result equals an uninterrupted run.
+  orbax checkpoint, written in the background while the next epoch trains (every exit from
+  `train_seeds` waits for it). A time budget stops the run cleanly between chunks, with a
+  checkpoint, so that `--resume` continues mid-epoch; the result equals an uninterrupted run.
 - Validation is for the curves only: the reported model is the one after the last epoch (the
   paper gives no model-selection rule).
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from collections.abc import Callable, Sequence
@@ -169,7 +171,7 @@ def train_seeds(
     states = train.init_train_states(
         model_cfg, train_cfg, keys, seed_normalizers(host, splits), spe
     )
-    manager = checkpoint.checkpoint_manager(checkpoint_dir, max_to_keep=2)
+    manager = checkpoint.checkpoint_manager(checkpoint_dir, max_to_keep=2, async_save=True)
     history: list[dict] = []
     epoch, chunk, sums, resumed_from = 0, 0, {}, None
     if resume and checkpoint.latest_epoch(manager) is not None:
@@ -198,16 +200,20 @@ def train_seeds(
     total_steps = train_cfg.epochs * plan.steps_per_epoch
     done = epoch * plan.steps_per_epoch + chunk * k
 
-    def save(metadata_extra: dict) -> None:
-        meta = {
-            "epoch": epoch,
-            "chunk": chunk,
-            "history": history,
-            "fingerprint": fingerprint,
-            "sums": {n: v.tolist() for n, v in sums.items()},
-            **metadata_extra,
-        }
-        checkpoint.save_checkpoint(manager, epoch * plan.steps_per_epoch + chunk * k, states, meta)
+    def save(block: bool) -> None:
+        # a copy: an async save may serialise the metadata after the next epoch appended to history
+        meta = copy.deepcopy(
+            {
+                "epoch": epoch,
+                "chunk": chunk,
+                "history": history,
+                "fingerprint": fingerprint,
+                "sums": {n: v.tolist() for n, v in sums.items()},
+            }
+        )
+        checkpoint.save_checkpoint(
+            manager, epoch * plan.steps_per_epoch + chunk * k, states, meta, block=block
+        )
 
     chunk_seconds, val_seconds, chunks_now = 0.0, 0.0, 0
     bar = tqdm(
@@ -267,7 +273,7 @@ def train_seeds(
                 ):
                     stop = "stopped: the time budget is nearly spent"
                 if stop and chunk < plan.chunks_per_epoch:
-                    save({})
+                    save(block=True)
                     raise RunIncomplete(stop, epoch, step_now)
             train_means = {n: (v / plan.steps_per_epoch).tolist() for n, v in sums.items()}
             record = {"epoch": epoch + 1, "train": train_means, "val": None}
@@ -281,7 +287,7 @@ def train_seeds(
             record["seconds"] = time.monotonic() - epoch_start
             history.append(record)
             epoch, chunk, sums = epoch + 1, 0, {}
-            save({})
+            save(block=False)
             step_now = epoch * plan.steps_per_epoch
             if epoch < train_cfg.epochs:
                 if controls.stop_after_epoch is not None and epoch >= controls.stop_after_epoch:
@@ -306,6 +312,8 @@ def train_seeds(
         ) from error
     finally:
         bar.close()
+        manager.wait_until_finished()
+        manager.close()
     return TrainResult(states, history, resumed_from, seconds)
 
 

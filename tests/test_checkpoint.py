@@ -80,3 +80,22 @@ def test_resume_from_latest_checkpoint_equals_uninterrupted(tmp_path):
 
 def test_no_checkpoint_gives_none(tmp_path):
     assert restore_checkpoint(checkpoint_manager(tmp_path / "empty"), {"x": jnp.zeros(2)}) is None
+
+
+def test_async_save_keeps_the_state_of_its_call_although_the_next_step_donates_it(tmp_path):
+    dataset = random_batch(9, MODEL, POOL)
+    step = train.make_train_step(MODEL, TRAIN, num_seeds=1, num_steps=K)
+    state = _fresh_state()
+    state, _ = step(state, _epoch_batch(dataset, 0))
+    saved = _host(state.replace(key=jax.random.key_data(state.key)))
+    manager = checkpoint_manager(tmp_path / "async", async_save=True)
+    save_checkpoint(manager, 1, state, {"epoch": 1}, block=False)
+    state, _ = step(state, _epoch_batch(dataset, 1))  # the state argument is donated
+    later = _host(state.replace(key=jax.random.key_data(state.key)))
+    restored, number, meta = restore_checkpoint(manager, _fresh_state())  # waits for the write
+    assert number == 1 and meta == {"epoch": 1}
+    restored = restored.replace(key=jax.random.key_data(restored.key))
+    jax.tree.map(np.testing.assert_array_equal, saved, _host(restored))
+    # the step after the save really changed the state, so equality above is not vacuous
+    changed = jax.tree.leaves(jax.tree.map(lambda a, b: not np.array_equal(a, b), saved, later))
+    assert any(changed)

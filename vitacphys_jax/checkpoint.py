@@ -4,8 +4,13 @@ Each checkpoint is an orbax step with an increasing number (the epoch just finis
 training step when a run also checkpoints mid-epoch), holding the state pytree and a small JSON
 metadata dict (e.g. the epoch, the metrics so far). Restoring needs a template
 state of the same structure (e.g. a freshly initialised one): arrays come back with the template's
-shapes, dtypes and shardings, so a sharded run restores sharded. Saving is synchronous by default,
-because the train step donates the state's buffers right after.
+shapes, dtypes and shardings, so a sharded run restores sharded.
+
+Saving can be asynchronous (`async_save=True`, `block=False`): orbax copies the arrays to host
+memory before `save` returns, so the train step may donate the state's buffers right after, and
+compresses and writes them in a background thread while training goes on (a paper-preset state of
+3 seeds is ~2 GB; writing it took ~10 s on 2 CPU cores, time the accelerator would sit idle).
+Call `manager.wait_until_finished()` before reading the folder or leaving the process.
 """
 
 from __future__ import annotations
@@ -27,21 +32,30 @@ def checkpoint_manager(
 
 
 def save_checkpoint(
-    manager: ocp.CheckpointManager, number: int, state: Any, metadata: dict | None = None
+    manager: ocp.CheckpointManager,
+    number: int,
+    state: Any,
+    metadata: dict | None = None,
+    *,
+    block: bool = True,
 ) -> None:
-    """Save `state` (and JSON-serialisable `metadata`) as checkpoint `number`; waits for the write.
+    """Save `state` (and JSON-serialisable `metadata`) as checkpoint `number`.
 
-    Overwrites an existing checkpoint of the same number.
+    Overwrites an existing checkpoint of the same number. With `block` (the default) it returns
+    once the checkpoint is on disk; otherwise, on an async manager, once the arrays are copied to
+    host memory (a save still waits for the previous one to finish).
     """
     args = ocp.args.Composite(
         state=ocp.args.StandardSave(state), metadata=ocp.args.JsonSave(dict(metadata or {}))
     )
     manager.save(int(number), args=args, force=True)
-    manager.wait_until_finished()
+    if block:
+        manager.wait_until_finished()
 
 
 def latest_epoch(manager: ocp.CheckpointManager) -> int | None:
-    """The number (epoch or step) of the newest checkpoint, or None if there is none."""
+    """The number (epoch or step) of the newest finished checkpoint, or None if there is none."""
+    manager.wait_until_finished()
     return manager.latest_step()
 
 
@@ -52,6 +66,7 @@ def restore_checkpoint(
 
     `template` is a state of the saved structure; its arrays fix shapes, dtypes and shardings.
     """
+    manager.wait_until_finished()
     if number is None:
         number = manager.latest_step()
         if number is None:
