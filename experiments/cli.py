@@ -22,6 +22,7 @@ from typing import Any
 
 from vitacphys_jax.config import (
     ABLATIONS,
+    SEED_LOOPS,
     TASK_WEIGHTINGS,
     ModelConfig,
     TrainConfig,
@@ -70,6 +71,7 @@ class Options:
     overwrite: bool
     time_budget_s: float | None
     scan_steps: int
+    seed_loop: str  # config.SEED_LOOPS; how seeds run, not what they compute
     overrides: tuple[tuple[str, str, Any], ...]  # (section, field, value)
     describer: str
     encoder: Path | None
@@ -266,6 +268,14 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
         default=None,
         help="training steps per device call (lax.scan; default: by preset)",
     )
+    run.add_argument(
+        "--seed-loop",
+        choices=SEED_LOOPS,
+        default="auto",
+        help="how the seeds share a device: one vmapped step, or S unrolled copies of the step "
+        "(auto: unrolled on a single CPU device); same results up to rounding, so a run may "
+        "resume with another choice",
+    )
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
     run.add_argument(
         "--no-compile-cache",
@@ -337,6 +347,7 @@ def parse_options(argv: list[str] | None, script: ScriptSpec) -> Options:
         overwrite=args.overwrite,
         time_budget_s=args.time_budget_s,
         scan_steps=args.scan_steps or DEFAULT_SCAN_STEPS[preset],
+        seed_loop=args.seed_loop,
         overrides=tuple(args.overrides),
         describer=args.describer,
         encoder=args.encoder,

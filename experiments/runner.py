@@ -202,6 +202,7 @@ def run_row(
             controls=controls,
             val_cap=val_cap,
             eval_batch=options.eval_batch_size,
+            seed_loop=options.seed_loop,
             label=f"train {p.variant.key}",
             log=log,
         )
@@ -212,7 +213,7 @@ def run_row(
     )
     t0 = time.monotonic()
     with timer("test evaluation"):
-        eval_fn = evaluation_step(p.model, len(seeds))
+        eval_fn = evaluation_step(p.model, len(seeds), options.seed_loop)
         rows, preds, stacked = evaluate(
             eval_fn,
             result.states,

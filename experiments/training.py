@@ -155,12 +155,14 @@ def train_seeds(
     controls: Controls,
     val_cap: int | None,
     eval_batch: int,
+    seed_loop: str = "auto",
     label: str = "train",
     log: Callable[[str], None] = print,
 ) -> TrainResult:
     """Train (or resume training) all seeds for train_cfg.epochs; see the module docstring.
 
-    val_cap: validation windows per episode (None: all; 0: no validation).
+    val_cap: validation windows per episode (None: all; 0: no validation). seed_loop: see
+    `vitacphys_jax.train.make_train_step`.
     Raises RunIncomplete when stopped early, NonFiniteLossError on a NaN/inf loss.
     """
     num_seeds, k = len(seeds), plan.chunk_steps
@@ -195,8 +197,9 @@ def train_seeds(
         steps_per_epoch=spe,
         gather=windows.gather,
         num_steps=k,
+        seed_loop=seed_loop,
     )
-    eval_fn = train.make_eval_step(model_cfg, num_seeds=num_seeds, gather=windows.gather)
+    eval_fn = evaluation_step(model_cfg, num_seeds, seed_loop)
     total_steps = train_cfg.epochs * plan.steps_per_epoch
     done = epoch * plan.steps_per_epoch + chunk * k
 
@@ -317,6 +320,8 @@ def train_seeds(
     return TrainResult(states, history, resumed_from, seconds)
 
 
-def evaluation_step(model_cfg: ModelConfig, num_seeds: int):
-    """The jitted, seed-vmapped eval step with the fused window gather."""
-    return train.make_eval_step(model_cfg, num_seeds=num_seeds, gather=windows.gather)
+def evaluation_step(model_cfg: ModelConfig, num_seeds: int, seed_loop: str = "auto"):
+    """The jitted eval step over the seed axis, with the fused window gather."""
+    return train.make_eval_step(
+        model_cfg, num_seeds=num_seeds, gather=windows.gather, seed_loop=seed_loop
+    )

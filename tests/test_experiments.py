@@ -33,6 +33,7 @@ from experiments import (
     table2,
     tables,
 )
+from experiments import training as training_module
 from experiments.cli import INCOMPLETE_EXIT_CODE
 from experiments.data_prep import prepare_data
 from experiments.run_record import PhaseTimer
@@ -231,6 +232,26 @@ def test_existing_run_needs_resume_and_resume_needs_the_same_settings(held, data
     fast = ("--set", "model.rnn_unroll=14", "--set", "model.space_to_depth_stem=True")
     code, _, err = run(heldout.main, common(dataset, held["out"], "--resume", *fast))
     assert code == 0 and "already finished" in err
+
+
+def test_seed_loop_option_reaches_the_train_step(dataset, tmp_path, monkeypatch):
+    seen = []
+
+    class Reached(Exception):
+        pass
+
+    def make_train_step(*args, **kwargs):
+        seen.append(kwargs["seed_loop"])
+        raise Reached  # stop before anything compiles
+
+    monkeypatch.setattr(training_module.train, "make_train_step", make_train_step)
+    with pytest.raises(Reached):
+        run(heldout.main, common(dataset, tmp_path / "loop", "--seed-loop", "vmap"))
+    assert seen == ["vmap"]
+    err = io.StringIO()
+    with pytest.raises(SystemExit) as exit_info, contextlib.redirect_stderr(err):
+        heldout.main(common(dataset, tmp_path / "bad", "--seed-loop", "pmap"))
+    assert exit_info.value.code == 2 and "--seed-loop" in err.getvalue()
 
 
 def test_bad_data_folder_fails_with_the_validators_messages(dataset, tmp_path):

@@ -31,7 +31,7 @@ from flax import traverse_util
 
 from vitacphys_jax import ordinal
 from vitacphys_jax.batch_spec import batch_spec
-from vitacphys_jax.config import ModelConfig, TrainConfig
+from vitacphys_jax.config import SEED_LOOPS, ModelConfig, TrainConfig
 from vitacphys_jax.gradnorm import per_task_grad_norms
 from vitacphys_jax.losses import TASKS, task_losses
 from vitacphys_jax.normalization import StiffnessNormalizer, denormalize
@@ -303,9 +303,6 @@ def _with_inputs(step: Callable, gather: Gather | None, num_steps: int, carries_
         return jax.lax.scan(lambda s, et: one(s, dataset, *et), state, (episode_KxB, t_KxB))
 
     return scanned
-
-
-SEED_LOOPS = ("auto", "vmap", "unroll")
 
 
 def resolve_seed_loop(seed_loop: str, mesh) -> str:
