@@ -101,6 +101,10 @@ class DatasetError(ValueError):
         lines = "\n".join(f"  {p}" for p in self.problems)
         super().__init__(f"{len(self.problems)} problem(s):\n{lines}")
 
+    def __reduce__(self):
+        # Rebuilt from the problems, not the message, when it crosses a process boundary.
+        return (type(self), (self.problems,))
+
 
 # ----------------------------------------------------------------------------------- paths
 

@@ -35,10 +35,10 @@ from data_pipeline.dataset_format import (
     default_episode_id,
     episode_path,
     read_objects_table,
-    write_episode,
     write_manifest,
     write_objects_table,
 )
+from data_pipeline.episode_writer import EpisodeWriter, default_processes
 from data_pipeline.ontology import write_ontology
 from vitacphys_jax import contact
 from vitacphys_jax.sim import catalogue, measurement, presets, rollout
@@ -190,8 +190,12 @@ def episode_trials(specs, preset) -> list[Trial]:
 
 
 def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | None = None, progress: bool = True,
-             write_figs: bool = True, compile_cache: bool = True) -> dict:
-    """Generate (or resume) a dataset in `out_dir`; returns a summary dict."""
+             write_figs: bool = True, compile_cache: bool = True, write_processes: int | None = None) -> dict:
+    """Generate (or resume) a dataset in `out_dir`; returns a summary dict.
+
+    write_processes: worker processes compressing and writing the episode files while the next
+    batch simulates (0: inline; default: `episode_writer.default_processes()`).
+    """
     preset = presets.get(preset_name)
     out = Path(out_dir)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
@@ -220,67 +224,72 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
     physics_s = render_s = write_s = 0.0
     pending = trials
     bar = tqdm(total=len(trials), desc="episodes", disable=not progress)
-    for attempt in range(MAX_ATTEMPTS):
-        redraw = []
-        for _, chunk_trials in _chunks(pending, batch):
-            base = {t: dataclasses.replace(t, attempt=0) for t in chunk_trials}
-            todo = [t for t in chunk_trials if not episode_path(out, ids[base[t]]).exists()]
-            summary["skipped"] += len(chunk_trials) - len(todo)
-            bar.update(len(chunk_trials) - len(todo))
-            if not todo:
-                continue
-            ts = time.time()
-            rec, objs = _run_batch(preset.embodiment, specs, chunk_trials, seed, batch, preset.n_frames)
-            onset = np.asarray(contact.detect_onset(rec["tactile"]))
-            physics_s += time.time() - ts
-            keep = [b for b, t in enumerate(chunk_trials) if t in todo and PRE <= onset[b] <= preset.n_frames - POST]
-            for b, t in enumerate(chunk_trials):
-                if t in todo and b not in keep:
-                    redraw.append(dataclasses.replace(t, attempt=t.attempt + 1))
-            if not keep:
-                continue
-            ts = time.time()
-            frames = np.stack([np.arange(onset[b] - PRE, onset[b] + POST) for b in keep])
-            qpos = np.stack([rec["qpos"][b, frames[i]] for i, b in enumerate(keep)])
-            rgb = render_trials(preset.embodiment, [objs[b] for b in keep], qpos, 8 if not gpu else 64, chunk)
-            render_s += time.time() - ts
-            ts = time.time()
-            for i, b in enumerate(keep):
-                t = chunk_trials[b]
-                spec = objs[b]
-                c = int(onset[b])
-                dropped, over = _outcome(rec, b, c, spec)
-                eid = ids[base[t]]
-                write_episode(
-                    episode_path(out, eid),
-                    rgb=rgb[i],
-                    tactile=rec["tactile"][b, frames[i]],
-                    precontact_rgb=rgb[i, :PRE],
-                    timestamps=frames[i].astype(np.float64) / 30.0,
-                    attrs={
-                        "episode_id": eid,
-                        "object_id": spec.object_id,
-                        "protocol": t.protocol,
-                        "embodiment": preset.embodiment,
-                        "trial": t.trial,
-                        "contact_index": PRE,
-                        "fps": 30.0,
-                        "dropped": dropped,
-                        "over_force": over,
-                    },
-                    qpos=rec["hand_qpos"][b, frames[i]].astype(np.float32),
-                    action=rec["action"][b, frames[i]].astype(np.float32),
-                )
-                summary["written"] += 1
-                summary["dropped"] += dropped
-                summary["over_force"] += over
-                bar.update(1)
-            write_s += time.time() - ts
-            bar.set_postfix(dropped=summary["dropped"], over=summary["over_force"])
-        summary["redrawn"] += len(redraw)
-        pending = redraw
-        if not pending:
-            break
+    processes = default_processes() if write_processes is None else write_processes
+    with EpisodeWriter(processes) as writer:
+        for attempt in range(MAX_ATTEMPTS):
+            redraw = []
+            for _, chunk_trials in _chunks(pending, batch):
+                base = {t: dataclasses.replace(t, attempt=0) for t in chunk_trials}
+                todo = [t for t in chunk_trials if not episode_path(out, ids[base[t]]).exists()]
+                summary["skipped"] += len(chunk_trials) - len(todo)
+                bar.update(len(chunk_trials) - len(todo))
+                if not todo:
+                    continue
+                ts = time.time()
+                rec, objs = _run_batch(preset.embodiment, specs, chunk_trials, seed, batch, preset.n_frames)
+                onset = np.asarray(contact.detect_onset(rec["tactile"]))
+                physics_s += time.time() - ts
+                keep = [b for b, t in enumerate(chunk_trials) if t in todo and PRE <= onset[b] <= preset.n_frames - POST]
+                for b, t in enumerate(chunk_trials):
+                    if t in todo and b not in keep:
+                        redraw.append(dataclasses.replace(t, attempt=t.attempt + 1))
+                if not keep:
+                    continue
+                ts = time.time()
+                frames = np.stack([np.arange(onset[b] - PRE, onset[b] + POST) for b in keep])
+                qpos = np.stack([rec["qpos"][b, frames[i]] for i, b in enumerate(keep)])
+                rgb = render_trials(preset.embodiment, [objs[b] for b in keep], qpos, 8 if not gpu else 64, chunk)
+                render_s += time.time() - ts
+                ts = time.time()
+                for i, b in enumerate(keep):
+                    t = chunk_trials[b]
+                    spec = objs[b]
+                    c = int(onset[b])
+                    dropped, over = _outcome(rec, b, c, spec)
+                    eid = ids[base[t]]
+                    writer.submit(
+                        episode_path(out, eid),
+                        rgb=rgb[i],
+                        tactile=rec["tactile"][b, frames[i]],
+                        precontact_rgb=rgb[i, :PRE],
+                        timestamps=frames[i].astype(np.float64) / 30.0,
+                        attrs={
+                            "episode_id": eid,
+                            "object_id": spec.object_id,
+                            "protocol": t.protocol,
+                            "embodiment": preset.embodiment,
+                            "trial": t.trial,
+                            "contact_index": PRE,
+                            "fps": 30.0,
+                            "dropped": dropped,
+                            "over_force": over,
+                        },
+                        qpos=rec["hand_qpos"][b, frames[i]].astype(np.float32),
+                        action=rec["action"][b, frames[i]].astype(np.float32),
+                    )
+                    summary["written"] += 1
+                    summary["dropped"] += dropped
+                    summary["over_force"] += over
+                    bar.update(1)
+                write_s += time.time() - ts
+                bar.set_postfix(dropped=summary["dropped"], over=summary["over_force"])
+            summary["redrawn"] += len(redraw)
+            pending = redraw
+            if not pending:
+                break
+        ts = time.time()
+        writer.wait()  # the episodes handed to the workers are on disk
+        write_s += time.time() - ts
     bar.close()
     summary["unplaced"] = len(pending)
     summary.update(episodes_s=time.time() - t1, physics_s=physics_s, render_s=render_s, write_s=write_s)
@@ -327,9 +336,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--no-compile-cache", action="store_true", help="do not keep compiled XLA programs in DIR/cache/xla")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--write-processes", type=int, default=None,
+                        help="processes writing episode files while simulation goes on (0: inline; "
+                        "default: half the cores up to 8, none below 6 cores)")
     args = parser.parse_args(argv)
+    if args.write_processes is not None and args.write_processes < 0:
+        parser.error(f"--write-processes must be >= 0, got {args.write_processes}")
     summary = generate(args.out, args.preset, args.seed, args.batch, progress=not args.quiet,
-                       write_figs=not args.no_figures, compile_cache=not args.no_compile_cache)
+                       write_figs=not args.no_figures, compile_cache=not args.no_compile_cache,
+                       write_processes=args.write_processes)
     print_summary(summary)
     return 0 if summary["unplaced"] == 0 else 1
 

@@ -23,7 +23,9 @@ pytestmark = [pytest.mark.mjx, pytest.mark.slow]
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim_tiny")
-    summary = generate.generate(out, "tiny", seed=0, progress=False, compile_cache=False)
+    summary = generate.generate(
+        out, "tiny", seed=0, progress=False, compile_cache=False, write_processes=0
+    )
     return out, summary
 
 
@@ -89,7 +91,11 @@ def test_resume_rewrites_only_missing_episodes_identically(tiny):
     kept_mtime = episode_path(out, kept).stat().st_mtime_ns
     for e in victims:
         episode_path(out, e).unlink()
-    summary = generate.generate(out, "tiny", seed=0, progress=False, write_figs=False, compile_cache=False)
+    # The fixture wrote inline (fewer than 6 cores or not); this rewrite goes through 2 writer
+    # processes, so it also checks that they write what the inline path wrote.
+    summary = generate.generate(
+        out, "tiny", 0, progress=False, write_figs=False, compile_cache=False, write_processes=2
+    )
     assert summary["measurements_reused"]
     assert summary["written"] == 2 and summary["skipped"] == len(ids) - 2
     assert episode_path(out, kept).stat().st_mtime_ns == kept_mtime
