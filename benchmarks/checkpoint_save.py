@@ -11,8 +11,10 @@ until the checkpoint is on disk, plus the checkpoint's size.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -20,18 +22,14 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from vitacphys_jax import checkpoint, train
-from vitacphys_jax.config import model_preset, train_preset
-from vitacphys_jax.normalization import StiffnessNormalizer
+from vitacphys_jax import checkpoint
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from train_step import init_states  # noqa: E402
 
 
-def _state(preset: str, num_seeds: int, text_dim: int | None):
-    overrides = {} if text_dim is None else {"text_dim": text_dim}
-    model_cfg = model_preset(preset, **overrides)
-    train_cfg = train_preset(preset, num_seeds=num_seeds)
-    keys = jax.random.split(jax.random.key(0), num_seeds)
-    norms = StiffnessNormalizer(jnp.zeros(num_seeds), jnp.ones(num_seeds))
-    state = train.init_train_states(model_cfg, train_cfg, keys, norms)
+def _state(preset: str, num_seeds: int, text_dim: int):
+    _, _, state = init_states(preset, num_seeds, {"text_dim": text_dim})
     # Fresh Adam moments are zeros, which compress to nothing; trained ones do not.
     leaves, tree = jax.tree.flatten(state.opt_state)
     noisy = [

@@ -49,13 +49,23 @@ def _peak_memory(device) -> tuple[float, str]:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, "host RSS peak"
 
 
-def setup(preset, num_seeds, dtype, batch, overrides, seed_loop="auto"):
-    """(jitted step, states, batch) of a preset: S seeds, random device-resident windows."""
-    model_cfg = model_preset(preset, **{**overrides, "compute_dtype": dtype})
-    train_cfg = train_preset(preset, batch_size=batch, num_seeds=num_seeds)
+def init_states(preset, num_seeds, overrides, batch=None):
+    """(model config, train config, freshly initialised states) of a preset for S seeds."""
+    model_cfg = model_preset(preset, **overrides)
+    train_cfg = train_preset(
+        preset, num_seeds=num_seeds, **({} if batch is None else {"batch_size": batch})
+    )
     keys = jax.random.split(jax.random.key(0), num_seeds)
     norms = StiffnessNormalizer(jnp.zeros(num_seeds), jnp.ones(num_seeds))
     states = train.init_train_states(model_cfg, train_cfg, keys, norms, steps_per_epoch=1000)
+    return model_cfg, train_cfg, states
+
+
+def setup(preset, num_seeds, dtype, batch, overrides, seed_loop="auto"):
+    """(jitted step, states, batch) of a preset: S seeds, random device-resident windows."""
+    model_cfg, train_cfg, states = init_states(
+        preset, num_seeds, {**overrides, "compute_dtype": dtype}, batch
+    )
     batches = [random_batch(s, model_cfg, batch) for s in range(num_seeds)]
     batch_s = jax.tree.map(lambda *xs: jnp.stack(xs), *batches)
     step = train.make_train_step(

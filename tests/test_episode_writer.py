@@ -1,33 +1,22 @@
 """Episode files written by worker processes equal those written inline; errors reach the caller."""
 
+import multiprocessing
 import pickle
 
 import numpy as np
 import pytest
+from test_dataset_format import _episode as format_episode
 
 from data_pipeline import dataset_format as F
 from data_pipeline.dataset_layout import DatasetError, Problem
 from data_pipeline.episode_writer import EpisodeWriter
 
 
-def _episode(i, T=6):
-    rng = np.random.default_rng(i)
+def _episode(i):
     eid = f"mug-vertical-{i:02d}"
-    return eid, {
-        "rgb": rng.integers(0, 256, (T, 90, 160, 3), dtype=np.uint8),
-        "tactile": rng.integers(0, 256, (T, 180, 40), dtype=np.uint8),
-        "precontact_rgb": rng.integers(0, 256, (5, 90, 160, 3), dtype=np.uint8),
-        "timestamps": np.arange(T) / 30.0 + 0.5,
-        "attrs": {
-            "episode_id": eid,
-            "object_id": "mug",
-            "protocol": "vertical",
-            "embodiment": "human",
-            "trial": i,
-            "contact_index": 2,
-            "fps": 30.0,
-        },
-    }
+    episode = format_episode(seed=i)
+    episode["attrs"] = {**episode["attrs"], "episode_id": eid, "trial": i}
+    return eid, episode
 
 
 def _write_all(folder, processes, n=7):
@@ -36,6 +25,8 @@ def _write_all(folder, processes, n=7):
         for i in range(n):
             eid, episode = _episode(i)
             writer.submit(F.episode_path(folder, eid), **episode)
+        if processes:  # the pool really runs: its workers are child processes of this one
+            assert multiprocessing.active_children()
     return sorted((folder / "episodes").glob("*.hdf5"))
 
 

@@ -8,6 +8,7 @@ from experiments import ablation_losses, ablation_modalities, heldout, table2, t
 from experiments.cli import ScriptSpec, base_configs, parse_options
 from experiments.findings import FINDINGS, compare, evaluate_findings, verdict
 from experiments.paper_reference import TABLE_II, TABLE_III, TABLE_IV, reference_row
+from experiments.results_md import _unique_rows
 from experiments.variants import TABLE3_ROWS, TABLE4_ROWS, select_rows
 from vitacphys_jax.metrics import TABLE_COLUMNS
 
@@ -232,8 +233,6 @@ def test_options_resolve_to_configs_and_fixed_options_are_refused(capsys):
 
 
 def test_a_training_shared_by_several_tables_is_checked_once():
-    from experiments.results_md import _unique_rows
-
     rows = [
         {"name": "heldout/held_out_object", "context": "(cpu, CPU)", "fingerprint": "f1"},
         {"name": "ablation_losses/manual", "context": "(cpu, CPU)", "fingerprint": "f2"},

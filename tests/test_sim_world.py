@@ -1,6 +1,7 @@
 """The lab's model: catalogue, one structure for all objects, both embodiments, MJX vs C engine."""
 
 import collections
+import dataclasses
 
 import jax
 import mujoco
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from vitacphys_jax.sim import catalogue, hand, objects, tactile, world
+from vitacphys_jax.sim import catalogue, hand, objects, presets, rollout, tactile, world
 
 
 @pytest.fixture(scope="module")
@@ -157,8 +158,6 @@ def test_mjx_and_c_engine_agree_on_contacts_and_forces(specs):
 
 def test_object_spec_validation(specs):
     base = specs[0]
-    import dataclasses
-
     with pytest.raises(ValueError, match="shape"):
         dataclasses.replace(base, shape="cylinder")
     with pytest.raises(ValueError, match="mass_kg"):
@@ -170,23 +169,12 @@ def test_object_spec_validation(specs):
 
 
 def test_cpu_batches_above_the_deadlock_limit_are_refused():
-    import dataclasses
-
-    import pytest
-
-    from vitacphys_jax.sim import presets
-
     assert presets.get("default").batch_cpu <= presets.CPU_BATCH_LIMIT
     with pytest.raises(ValueError, match="batch_cpu=96 exceeds 64.*deadlocks"):
         dataclasses.replace(presets.get("default"), batch_cpu=96)
 
 
 def test_simulate_refuses_cpu_batches_that_would_deadlock():
-    import jax
-    import pytest
-
-    from vitacphys_jax.sim import presets, rollout
-
     if jax.default_backend() != "cpu":
         pytest.skip("the limit is the CPU backend's")
     n = presets.CPU_BATCH_LIMIT + 1
