@@ -3,9 +3,12 @@
 For every combination of seeds S and compute dtype: the jitted, donated, seed-vmapped train step
 (GradNorm included) of the chosen preset on a device-resident random batch of B windows per seed.
 Reports windows/s (S * B / median step time), the median step time over --steps steps after
---warmup, peak device memory (GPU: device.memory_stats(); the CPU backend reports none, so the
-process's peak resident memory is shown instead), FLOPs per window from XLA's cost analysis of the
-compiled step, and the achieved fraction of a bf16 peak (--peak-tflops, 990 for an H100 SXM, dense).
+--warmup (each waited for), windows/s of --steps steps dispatched back to back with one wait at
+the end (as the training loop runs them: "pipelined"), peak device memory (GPU:
+device.memory_stats(); the CPU backend reports none, so the process's peak resident memory is
+shown instead), FLOPs per window from XLA's cost analysis of the lowered step (lowered for the
+CPU where the backend, as GPU plugins do, has no cost analysis of lowered programs), and the
+achieved fraction of a bf16 peak (--peak-tflops, 990 for an H100 SXM, dense).
 
     python benchmarks/train_step.py --preset paper --batch 32 --seeds 1,3 --dtypes float32,bfloat16
     python benchmarks/train_step.py --preset cpu --batch 32 --steps 10
@@ -16,6 +19,7 @@ from __future__ import annotations
 import argparse
 import ast
 import json
+import math
 import os
 import resource
 import statistics
@@ -35,7 +39,10 @@ from vitacphys_jax.sharding import seed_mesh
 
 def _flops(stage) -> float:
     """FLOPs of a lowered (or compiled) program by XLA's HLO cost analysis."""
-    cost = stage.cost_analysis()
+    try:
+        cost = stage.cost_analysis()
+    except NotImplementedError:  # some backends (GPU plugins) for lowered programs
+        return float("nan")
     if isinstance(cost, (list, tuple)):  # older JAX: one dict per computation
         cost = cost[0]
     return float(cost.get("flops", float("nan"))) if cost else float("nan")
@@ -49,12 +56,18 @@ def _peak_memory(device) -> tuple[float, str]:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, "host RSS peak"
 
 
-def init_states(preset, num_seeds, overrides, batch=None):
-    """(model config, train config, freshly initialised states) of a preset for S seeds."""
+def configs(preset, num_seeds, overrides, batch=None):
+    """(model config, train config) of a preset for S seeds."""
     model_cfg = model_preset(preset, **overrides)
     train_cfg = train_preset(
         preset, num_seeds=num_seeds, **({} if batch is None else {"batch_size": batch})
     )
+    return model_cfg, train_cfg
+
+
+def init_states(preset, num_seeds, overrides, batch=None):
+    """(model config, train config, freshly initialised states) of a preset for S seeds."""
+    model_cfg, train_cfg = configs(preset, num_seeds, overrides, batch)
     keys = jax.random.split(jax.random.key(0), num_seeds)
     norms = StiffnessNormalizer(jnp.zeros(num_seeds), jnp.ones(num_seeds))
     states = train.init_train_states(model_cfg, train_cfg, keys, norms, steps_per_epoch=1000)
@@ -72,6 +85,24 @@ def setup(preset, num_seeds, dtype, batch, overrides, seed_loop="auto"):
         model_cfg, train_cfg, num_seeds=num_seeds, steps_per_epoch=1000, seed_loop=seed_loop
     )
     return step, states, batch_s
+
+
+def flops_on_cpu(preset, num_seeds, dtype, batch, overrides, states, batch_s) -> float:
+    """FLOPs of the same step lowered for the CPU, where the lowered cost analysis exists.
+
+    The lowered program is backend-independent, but GPU plugins do not implement its cost
+    analysis; only lowering happens here (no compilation, no arrays: shapes and dtypes only).
+    """
+    model_cfg, train_cfg = configs(preset, num_seeds, {**overrides, "compute_dtype": dtype}, batch)
+    step = train.make_train_step(
+        model_cfg,
+        train_cfg,
+        num_seeds=num_seeds,
+        steps_per_epoch=1000,
+        devices=jax.devices("cpu")[:1],
+    )
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), (states, batch_s))
+    return _flops(step.lower(*abstract))
 
 
 def parse_overrides(items: list[str]) -> dict:
@@ -106,6 +137,8 @@ def bench(
     # calls that the cost analysis does not count (it then reports ~2 instead of ~119 GFLOP per
     # paper-preset window).
     flops = _flops(lowered)
+    if not math.isfinite(flops):
+        flops = flops_on_cpu(preset, num_seeds, dtype, batch, overrides, states, batch_s)
     # The compiled program itself: calling `step` would compile a second time.
     for _ in range(warmup):
         states, metrics = compiled(states, batch_s)
@@ -118,6 +151,15 @@ def bench(
         times.append(time.perf_counter() - t0)
     train.check_finite(metrics)
     median = statistics.median(times)
+    # As a training loop runs: steps dispatched back to back and one wait at the end, so the
+    # host's kernel launches for the next step overlap the device's work on this one (the
+    # synchronised steps above expose them).
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        states, metrics = compiled(states, batch_s)
+    jax.block_until_ready((states, metrics))
+    pipelined = (time.perf_counter() - t0) / steps
+    train.check_finite(metrics)
     windows = num_seeds * batch
     memory, memory_kind = _peak_memory(jax.devices()[0])
     return {
@@ -127,6 +169,8 @@ def bench(
         "batch": batch,
         "step_ms": 1e3 * median,
         "windows_per_s": windows / median,
+        "pipelined_ms": 1e3 * pipelined,
+        "windows_per_s_pipelined": windows / pipelined,
         "gflop_per_window": flops / windows / 1e9,
         "tflops": flops / median / 1e12,
         "peak_fraction": flops / median / (peak_tflops * 1e12),
@@ -159,7 +203,7 @@ def main(argv=None) -> int:
         "--seed-loop",
         default="auto",
         choices=train.SEED_LOOPS,
-        help="vmap the step over seeds, unroll it into S copies, or auto (unroll on one CPU "
+        help="vmap the step over seeds, unroll it into S copies, or auto (unroll on one "
         "device, else vmap)",
     )
     parser.add_argument(
@@ -197,13 +241,15 @@ def main(argv=None) -> int:
 
     header = (
         f"{'preset':<6} {'loop':<6} {'S':>2} {'dtype':<9} {'B':>3} {'step ms':>9} {'windows/s':>10} "
-        f"{'GFLOP/win':>10} {'TFLOP/s':>8} {'of peak':>8} {'memory GiB':>17} {'compile s':>9}"
+        f"{'pipelined':>9} {'GFLOP/win':>10} {'TFLOP/s':>8} {'of peak':>8} {'memory GiB':>17} "
+        f"{'compile s':>9}"
     )
     print(header)
     for r in rows:
         print(
             f"{r['preset']:<6} {r['seed_loop']:<6} {r['seeds']:>2} {r['dtype']:<9} {r['batch']:>3} "
-            f"{r['step_ms']:>9.1f} {r['windows_per_s']:>10.1f} {r['gflop_per_window']:>10.3g} "
+            f"{r['step_ms']:>9.1f} {r['windows_per_s']:>10.1f} "
+            f"{r['windows_per_s_pipelined']:>9.1f} {r['gflop_per_window']:>10.3g} "
             f"{r['tflops']:>8.3g} {100 * r['peak_fraction']:>7.3g}% "
             f"{r['memory_gib']:>6.2f} {r['memory_kind']:>10} {r['compile_s']:>9.1f}"
         )

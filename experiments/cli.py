@@ -273,7 +273,7 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
         choices=SEED_LOOPS,
         default="auto",
         help="how the seeds share a device: one vmapped step, or S unrolled copies of the step "
-        "(auto: unrolled on a single CPU device); same results up to rounding, so a run may "
+        "(auto: unrolled on a single device); same results up to rounding, so a run may "
         "resume with another choice",
     )
     run.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -116,7 +116,7 @@ def test_seed_sharding_over_four_devices_equals_one_device(tmp_path):
 def test_one_device_gives_a_mesh_of_one():
     mesh = seed_mesh(3, jax.devices()[:1])
     assert mesh.devices.size == 1
-    assert train.resolve_seed_loop("auto", mesh) == "unroll"  # tests run on the CPU
+    assert train.resolve_seed_loop("auto", mesh) == "unroll"  # one device, whatever its platform
     assert train.resolve_seed_loop("vmap", mesh) == "vmap"
     with pytest.raises(ValueError, match="num_seeds"):
         seed_mesh(0)

@@ -4,7 +4,7 @@ Single seed (pure, unjitted): `build_train_step(model_cfg, train_cfg)` gives
 `train_step(state, batch) -> (state, metrics)`; `build_eval_step(model_cfg)` gives
 `eval_step(state, batch) -> predictions`. Several seeds: every state and batch leaf gains a leading
 (S,) axis; `make_train_step` / `make_eval_step` return one jitted function that vmaps the step over
-seeds (or unrolls it, on one CPU device), donates the state, shards seeds over devices
+seeds (or unrolls it, on a single device), donates the state, shards seeds over devices
 (vitacphys_jax.sharding) and optionally fuses a window gather `gather(dataset, episode_B, t_B) ->
 batch` and a `lax.scan` over K steps.
 
@@ -306,18 +306,19 @@ def _with_inputs(step: Callable, gather: Gather | None, num_steps: int, carries_
 
 
 def resolve_seed_loop(seed_loop: str, mesh) -> str:
-    """ "vmap" or "unroll" for a mesh: "auto" unrolls on a single CPU device, else vmaps.
+    """ "vmap" or "unroll" for a mesh: "auto" unrolls on a single device, else vmaps.
 
-    vmap turns convolutions with per-seed kernels into grouped convolutions. On 2 CPU cores the
-    cpu preset's 3-seed step ran 1.75x faster unrolled (S plain copies of the step) than vmapped,
-    for 2.2x the compile time (BENCHMARKS.md); on GPUs and across devices the vmap is the form
-    that shards. A lax.map over seeds is no alternative: on CPU it ran about 12x slower.
+    vmap turns convolutions with per-seed kernels into grouped convolutions, which both backends
+    run well below the speed of S plain ones. Unrolled (S plain copies of the step in one
+    program), the 3-seed step ran 1.75x faster than vmapped on 2 CPU cores (cpu preset) and 1.37x
+    faster on one GPU (paper preset, bf16), for about twice the compile time (BENCHMARKS.md).
+    Across several devices the vmap is the form that shards (one seed per device is then a plain
+    convolution). A lax.map over seeds is no alternative: on CPU it ran about 12x slower.
     """
     if seed_loop not in SEED_LOOPS:
         raise ValueError(f"seed_loop must be one of {SEED_LOOPS}, got {seed_loop!r}")
     if seed_loop == "auto":
-        single_cpu = mesh.devices.size == 1 and mesh.devices.flat[0].platform == "cpu"
-        return "unroll" if single_cpu else "vmap"
+        return "unroll" if mesh.devices.size == 1 else "vmap"
     if seed_loop == "unroll" and mesh.devices.size > 1:
         raise ValueError("seed_loop='unroll' runs on one device; pass devices=[one device]")
     return seed_loop
@@ -378,7 +379,7 @@ def make_train_step(
     ((S, K, B)). Metrics have leaves (S,) ((S, K): one entry per step, so a NaN can be located).
     num_seeds (default train_cfg.num_seeds) and devices (default: all) fix the sharding of the
     seed axis. seed_loop: "vmap" (one batched step), "unroll" (S copies of the step, one device
-    only) or "auto" (unroll on a single CPU device, where it is faster; see `resolve_seed_loop`);
+    only) or "auto" (unroll on a single device, where it is faster; see `resolve_seed_loop`);
     the results agree to rounding. Calls with the same arguments return the same function, so
     nothing recompiles.
     """
