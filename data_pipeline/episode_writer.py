@@ -2,8 +2,7 @@
 
 Writing the `paper` dataset's 1,800 gzip-compressed episode files took 48 s of its 145 s
 generation on one GPU, one file after another, while the accelerator waited. `EpisodeWriter`
-hands each `write_episode` call to a pool of spawned processes (HDF5 compresses under a global
-lock, so threads would not help; spawned, not forked, because the parent holds a JAX runtime) and
+hands each `write_episode` call to a pool of spawned processes (`data_pipeline.workers`) and
 keeps at most a bounded number of episodes in flight. With `processes=0` it writes inline.
 
 Every file is still written atomically by `write_episode`, and errors (a DatasetError naming the
@@ -15,31 +14,17 @@ lost.
 from __future__ import annotations
 
 import collections
-import multiprocessing
-import os
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future
 
 from data_pipeline.episode_file import write_episode
-
-
-def default_processes() -> int:
-    """Worker processes for a machine: none below 6 cores (the simulation needs them), else up
-    to 8, half the cores."""
-    cores = os.cpu_count() or 1
-    return 0 if cores < 6 else min(8, cores // 2)
+from data_pipeline.workers import spawn_pool
 
 
 class EpisodeWriter:
     """`submit(path, **write_episode_kwargs)`, inline or in a worker; `wait()` for all of them."""
 
     def __init__(self, processes: int, max_pending: int | None = None):
-        if processes < 0:
-            raise ValueError(f"processes must be >= 0, got {processes}")
-        self._pool = (
-            ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"))
-            if processes
-            else None
-        )
+        self._pool = spawn_pool(processes)
         # Each pending episode holds its arrays (a few MB) until a worker has taken them.
         self._max_pending = max_pending or 4 * max(processes, 1)
         self._pending: collections.deque[Future] = collections.deque()

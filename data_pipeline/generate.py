@@ -38,8 +38,9 @@ from data_pipeline.dataset_format import (
     write_manifest,
     write_objects_table,
 )
-from data_pipeline.episode_writer import EpisodeWriter, default_processes
+from data_pipeline.episode_writer import EpisodeWriter
 from data_pipeline.ontology import write_ontology
+from data_pipeline.workers import default_processes
 from vitacphys_jax import contact
 from vitacphys_jax.sim import catalogue, measurement, presets, rollout
 from vitacphys_jax.sim import env as env_lib
@@ -194,7 +195,7 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
     """Generate (or resume) a dataset in `out_dir`; returns a summary dict.
 
     write_processes: worker processes compressing and writing the episode files while the next
-    batch simulates (0: inline; default: `episode_writer.default_processes()`).
+    batch simulates (0: inline; default: `workers.default_processes()`).
     """
     preset = presets.get(preset_name)
     out = Path(out_dir)

@@ -78,6 +78,7 @@ def load_dataset(
     flow_config: FlowConfig = DEFAULT_FLOW,
     build_flow: bool = True,
     processes: int | None = None,
+    read_processes: int = 0,
     checksums: bool = True,
     held_out: bool = True,
     progress: bool = True,
@@ -91,6 +92,9 @@ def load_dataset(
         True when text is given without a mask).
       flow_config: Farneback parameters (part of the cache key). build_flow: compute missing flow
         (else a missing cache file is an error). processes: flow worker processes.
+      read_processes: worker processes that read and check the episode files (`validate_dataset`'s
+        `processes`); 0, the default, reads here, since from a worker every episode's arrays
+        travel back through a pipe (benchmarks/dataset_read.py compares the two).
       checksums, held_out: passed to `validate_dataset`. device: target of `jax.device_put`.
     Raises:
       DatasetError with every problem of an invalid dataset, a missing ontology.json or flow.
@@ -108,7 +112,12 @@ def load_dataset(
         }
 
     problems = validate_dataset(
-        dataset_dir, checksums=checksums, held_out=held_out, progress=progress, on_episode=keep
+        dataset_dir,
+        checksums=checksums,
+        held_out=held_out,
+        progress=progress,
+        on_episode=keep,
+        processes=read_processes,
     )
     if problems:
         raise DatasetError(problems)

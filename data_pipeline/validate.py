@@ -1,23 +1,27 @@
 """Check a dataset folder against docs/dataset.md and list every problem with its file and field.
 
-    python -m data_pipeline.validate DIR [--no-checksums] [--no-held-out]
+    python -m data_pipeline.validate DIR [--no-checksums] [--no-held-out] [--processes N]
 
 Exit status 0 when the dataset is valid, 1 otherwise (every problem is printed, none hidden).
 Checked: manifest (format, counts, missing and extra files, sha256), objects.csv (columns, ids,
 missing labels, NaN or out-of-range values, OOD pairs), every episode file (opens and reads in full,
 so truncation is caught; shapes, dtypes, finite and increasing timestamps, attributes, contact index
 in range, known object), objects without episodes, duplicate trials, categories too small for the
-held-out-object split, and an ontology.json fitted on another objects.csv.
+held-out-object split, and an ontology.json fitted on another objects.csv. Episode files are read
+and checksummed by worker processes where the machine has the cores (`data_pipeline.workers`);
+the problems and their order are the same either way.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import sys
 from collections import Counter
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Callable
+from typing import Any
 
 from tqdm import tqdm
 
@@ -41,6 +45,9 @@ from data_pipeline.dataset_format import (
     sha256_file,
 )
 from data_pipeline.ontology import read_ontology
+from data_pipeline.workers import default_processes, spawn_pool
+
+Mapper = Callable[[Callable, Iterable], Iterator]  # map() or a pool's ordered map
 
 MIN_HELD_OUT_OBJECTS = 3
 # objects.csv value ranges: column -> (lowest allowed, whether the lowest is allowed itself)
@@ -99,7 +106,7 @@ def _check_objects(rows: list[dict]) -> list[Problem]:
 
 
 def _check_manifest(
-    dataset_dir: Path, checksums: bool, n_objects: int, n_episodes: int
+    dataset_dir: Path, checksums: bool, n_objects: int, n_episodes: int, mapper: Mapper = map
 ) -> list[Problem]:
     try:
         manifest = read_manifest(dataset_dir)
@@ -128,10 +135,45 @@ def _check_manifest(
     for name in sorted(present - set(listed)):
         problems.append(Problem(name, "file", "extra file, not listed in manifest.json"))
     if checksums:
-        for name in sorted(present & set(listed)):
-            if sha256_file(dataset_dir / name) != listed[name]:
+        names = sorted(present & set(listed))
+        digests = mapper(sha256_file, [dataset_dir / name for name in names])
+        for name, digest in zip(names, digests):
+            if digest != listed[name]:
                 problems.append(Problem(name, "sha256", "checksum mismatch with manifest.json"))
     return problems
+
+
+def _check_episode(
+    dataset_dir: Path, object_ids: frozenset, keep: bool, episode_id: str
+) -> tuple[list[Problem], Any, tuple | None, dict | None]:
+    """(problems, object id, trial key, the episode if `keep` and valid) of one episode file.
+
+    A module-level function of picklable arguments, so that worker processes can run it.
+    """
+    path = episode_path(dataset_dir, episode_id)
+    file = f"{EPISODES_DIR}/{path.name}"
+    try:
+        episode = read_episode(path)
+    except DatasetError as error:
+        return error.problems, None, None, None
+    arrays = {k: v for k, v in episode.items() if k != "attrs"}
+    attrs = episode["attrs"]
+    n_frames = episode["rgb"].shape[0] if episode["rgb"].ndim >= 1 else None
+    found = check_episode_arrays(arrays, file) + check_episode_attrs(attrs, file, n_frames)
+    if attrs.get("episode_id") != episode_id:
+        found.append(
+            Problem(file, "@episode_id", f"{attrs.get('episode_id')!r} differs from file stem")
+        )
+    object_id, trial = attrs.get("object_id"), None
+    if isinstance(object_id, str):
+        if object_id not in object_ids:
+            found.append(
+                Problem(file, "@object_id", f"extra object {object_id!r}: not in objects.csv")
+            )
+        trial = (object_id, attrs.get("protocol"), attrs.get("embodiment"), attrs.get("trial"))
+    else:
+        object_id = None
+    return found, object_id, trial, episode if keep and not found else None
 
 
 def validate_dataset(
@@ -141,6 +183,7 @@ def validate_dataset(
     held_out: bool = True,
     progress: bool = False,
     on_episode: Callable[[int, dict], None] | None = None,
+    processes: int | None = None,
 ) -> list[Problem]:
     """Every problem of the dataset in `dataset_dir` (empty list when valid).
 
@@ -151,6 +194,9 @@ def validate_dataset(
       on_episode: called as `on_episode(index, episode)` with the `read_episode` dict of each
         episode that has no problem (in sorted episode-id order), so that a loader can use the
         validation pass to read the data once.
+      processes: worker processes that read and checksum the files (0: this process; default:
+        `workers.default_processes()`). With `on_episode`, each episode's arrays travel back to
+        this process.
     """
     dataset_dir = Path(dataset_dir)
     if not dataset_dir.is_dir():
@@ -159,43 +205,35 @@ def validate_dataset(
     problems += _check_objects(rows)
     objects = {r["object_id"]: r for r in rows if r.get("object_id")}
     episode_ids = list_episode_ids(dataset_dir)
-    problems += _check_manifest(dataset_dir, checksums, len(rows), len(episode_ids))
-    if not episode_ids:
-        problems.append(Problem(EPISODES_DIR, "folder", "no episode files"))
-
+    pool = spawn_pool(default_processes() if processes is None else processes)
+    # An ordered map either way, so the problems come in the same order with or without workers.
+    mapper: Mapper = map if pool is None else functools.partial(pool.map, chunksize=4)
     episodes_per_object: Counter = Counter()
     trials: Counter = Counter()
-    for index, episode_id in enumerate(
-        tqdm(episode_ids, desc="validate", unit="episode", disable=not progress)
-    ):
-        path = episode_path(dataset_dir, episode_id)
-        file = f"{EPISODES_DIR}/{path.name}"
-        try:
-            episode = read_episode(path)
-        except DatasetError as error:
-            problems += error.problems
-            continue
-        arrays = {k: v for k, v in episode.items() if k != "attrs"}
-        attrs = episode["attrs"]
-        n_frames = episode["rgb"].shape[0] if episode["rgb"].ndim >= 1 else None
-        found = check_episode_arrays(arrays, file) + check_episode_attrs(attrs, file, n_frames)
-        if attrs.get("episode_id") != episode_id:
-            found.append(
-                Problem(file, "@episode_id", f"{attrs.get('episode_id')!r} differs from file stem")
-            )
-        object_id = attrs.get("object_id")
-        if isinstance(object_id, str):
-            episodes_per_object[object_id] += 1
-            if object_id not in objects:
-                found.append(
-                    Problem(file, "@object_id", f"extra object {object_id!r}: not in objects.csv")
-                )
-            trials[
-                (object_id, attrs.get("protocol"), attrs.get("embodiment"), attrs.get("trial"))
-            ] += 1
-        problems += found
-        if not found and on_episode is not None:
-            on_episode(index, episode)
+    try:
+        problems += _check_manifest(dataset_dir, checksums, len(rows), len(episode_ids), mapper)
+        if not episode_ids:
+            problems.append(Problem(EPISODES_DIR, "folder", "no episode files"))
+        check = functools.partial(
+            _check_episode, dataset_dir, frozenset(objects), on_episode is not None
+        )
+        results = tqdm(
+            mapper(check, episode_ids),
+            total=len(episode_ids),
+            desc="validate",
+            unit="episode",
+            disable=not progress,
+        )
+        for index, (found, object_id, trial, episode) in enumerate(results):
+            if object_id is not None:
+                episodes_per_object[object_id] += 1
+                trials[trial] += 1
+            problems += found
+            if episode is not None:
+                on_episode(index, episode)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
 
     for object_id in sorted(set(objects) - set(episodes_per_object)):
         problems.append(
@@ -250,12 +288,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--no-held-out", action="store_true", help="allow categories with fewer than 3 objects"
     )
+    parser.add_argument(
+        "--processes",
+        type=int,
+        default=None,
+        help="worker processes reading the files (default: half the cores, at most 8; none "
+        "below 6 cores)",
+    )
     args = parser.parse_args(argv)
     problems = validate_dataset(
         args.dataset_dir,
         checksums=not args.no_checksums,
         held_out=not args.no_held_out,
         progress=True,
+        processes=args.processes,
     )
     for problem in problems:
         print(problem)

@@ -4,7 +4,8 @@ Order, so that a bad folder fails with the validator's messages before any deriv
 1. validation (only when flow work is pending; otherwise the loader's own validation pass
    suffices, and paper-scale runs that resume across invocations do not read the data twice);
 2. the optical-flow cache (`data_pipeline.flow_cache`, skipped where complete);
-3. loading (`data_pipeline.loader.load_dataset`: validates and puts frames and flows on the device);
+3. loading (`data_pipeline.loader.load_dataset`: validates, without recomputing the checksums
+   when step 1 ran, and puts frames and flows on the device);
 4. the text prior (`data_pipeline.text_cache.ensure_text_features`, cached under cache/text),
    placed into the device dataset; the model's text_dim is taken from these features.
 """
@@ -111,7 +112,8 @@ def prepare_data(
             dataset_dir, kind, generated_now = ensure_default_dataset(progress, log)
     else:
         dataset_dir, kind = Path(data), "user"
-    if _flow_pending(dataset_dir):
+    validated_now = _flow_pending(dataset_dir)
+    if validated_now:
         with timer("validate"):
             problems = validate_dataset(dataset_dir, progress=progress)
         if problems:
@@ -124,7 +126,15 @@ def prepare_data(
         )
     with timer("load"):
         # Text features are added below; the loader's placeholder is one zero channel wide.
-        loaded = load_dataset(dataset_dir, text_dim=1, build_flow=False, progress=progress)
+        # The load reads and checks every episode again; the checksums of files just verified
+        # above are not computed twice.
+        loaded = load_dataset(
+            dataset_dir,
+            text_dim=1,
+            build_flow=False,
+            checksums=not validated_now,
+            progress=progress,
+        )
     with timer("text features"):
         features, mask = ensure_text_features(
             dataset_dir,

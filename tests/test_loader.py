@@ -87,3 +87,14 @@ def test_text_features_and_splits(loaded):
     ood = {r["object_id"] for r in loaded.objects if r.get("ood_pair")}
     assert len(ood) == 2
     assert not ood & {loaded.episodes.object_id[i] for i in split.train}
+
+
+def test_reading_in_worker_processes_loads_the_same_arrays(loaded):
+    again = load_dataset(
+        loaded.dataset_dir, text_dim=16, build_flow=False, read_processes=2, progress=False
+    )
+    assert again.episodes.episode_id == loaded.episodes.episode_id
+    for name in ("rgb", "tactile", "rgb_flow", "tactile_flow", "length", "contact"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(again.windows, name)), np.asarray(getattr(loaded.windows, name))
+        )

@@ -150,3 +150,17 @@ def test_cli_and_loader_report_every_problem(copy, capsys):
     with pytest.raises(DatasetError) as info:
         load_dataset(copy, progress=False)
     assert sorted(map(str, info.value.problems)) == sorted(map(str, V.validate_dataset(copy)))
+
+
+def test_worker_processes_find_the_same_problems_in_the_same_order(copy):
+    ids = list_episode_ids(copy)
+    truncated = episode_path(copy, ids[5])
+    truncated.write_bytes(truncated.read_bytes()[:20000])
+    _rewrite_dataset(copy, ids[3], "timestamps", np.zeros(8))  # also a checksum mismatch
+    with h5py.File(episode_path(copy, ids[1]), "a") as f:
+        del f.attrs["protocol"]
+    inline = V.validate_dataset(copy, processes=0)
+    fields = {p.field for p in inline}
+    assert {"/timestamps", "sha256", "@protocol"} <= fields, inline
+    assert any(p.file == f"episodes/{ids[5]}.hdf5" and "cannot" in p.message for p in inline)
+    assert V.validate_dataset(copy, processes=2) == inline
