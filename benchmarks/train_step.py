@@ -10,6 +10,8 @@ shown instead), FLOPs per window from XLA's cost analysis of the lowered step (l
 CPU where the backend, as GPU plugins do, has no cost analysis of lowered programs), and the
 achieved fraction of a bf16 peak (--peak-tflops, 990 for an H100 SXM, dense).
 
+--scan-steps K times calls of K scanned steps, the form the training loop runs (times per step).
+
     python benchmarks/train_step.py --preset paper --batch 32 --seeds 1,3 --dtypes float32,bfloat16
     python benchmarks/train_step.py --preset cpu --batch 32 --steps 10
 """
@@ -74,15 +76,26 @@ def init_states(preset, num_seeds, overrides, batch=None):
     return model_cfg, train_cfg, states
 
 
-def setup(preset, num_seeds, dtype, batch, overrides, seed_loop="auto"):
-    """(jitted step, states, batch) of a preset: S seeds, random device-resident windows."""
+def setup(preset, num_seeds, dtype, batch, overrides, seed_loop="auto", scan_steps=1):
+    """(jitted step, states, batch) of a preset: S seeds, random device-resident windows.
+
+    scan_steps K > 1: the step runs K training steps in one call (`lax.scan`, as the training
+    loop's chunks do), on batch leaves (S, K, B, ...): the same batch K times.
+    """
     model_cfg, train_cfg, states = init_states(
         preset, num_seeds, {**overrides, "compute_dtype": dtype}, batch
     )
     batches = [random_batch(s, model_cfg, batch) for s in range(num_seeds)]
     batch_s = jax.tree.map(lambda *xs: jnp.stack(xs), *batches)
+    if scan_steps > 1:
+        batch_s = jax.tree.map(lambda x: jnp.repeat(x[:, None], scan_steps, axis=1), batch_s)
     step = train.make_train_step(
-        model_cfg, train_cfg, num_seeds=num_seeds, steps_per_epoch=1000, seed_loop=seed_loop
+        model_cfg,
+        train_cfg,
+        num_seeds=num_seeds,
+        steps_per_epoch=1000,
+        num_steps=scan_steps,
+        seed_loop=seed_loop,
     )
     return step, states, batch_s
 
@@ -127,8 +140,10 @@ def bench(
     overrides: dict,
     peak_tflops: float,
     seed_loop: str = "auto",
+    scan_steps: int = 1,
 ) -> dict:
-    step, states, batch_s = setup(preset, num_seeds, dtype, batch, overrides, seed_loop)
+    k = scan_steps
+    step, states, batch_s = setup(preset, num_seeds, dtype, batch, overrides, seed_loop, k)
     t0 = time.perf_counter()
     lowered = step.lower(states, batch_s)
     compiled = lowered.compile()
@@ -136,9 +151,11 @@ def bench(
     # Counted on the lowered program: after GPU compilation, convolutions become cuDNN custom
     # calls that the cost analysis does not count (it then reports ~2 instead of ~119 GFLOP per
     # paper-preset window).
-    flops = _flops(lowered)
+    # Per training step: the cost analysis counts a scan's body once, not K times.
+    batch_1 = batch_s if k == 1 else jax.tree.map(lambda x: x[:, 0], batch_s)
+    flops = _flops(lowered) if k == 1 else float("nan")
     if not math.isfinite(flops):
-        flops = flops_on_cpu(preset, num_seeds, dtype, batch, overrides, states, batch_s)
+        flops = flops_on_cpu(preset, num_seeds, dtype, batch, overrides, states, batch_1)
     # The compiled program itself: calling `step` would compile a second time.
     for _ in range(warmup):
         states, metrics = compiled(states, batch_s)
@@ -150,7 +167,7 @@ def bench(
         jax.block_until_ready(metrics)
         times.append(time.perf_counter() - t0)
     train.check_finite(metrics)
-    median = statistics.median(times)
+    median = statistics.median(times) / k  # per training step
     # As a training loop runs: steps dispatched back to back and one wait at the end, so the
     # host's kernel launches for the next step overlap the device's work on this one (the
     # synchronised steps above expose them).
@@ -158,7 +175,7 @@ def bench(
     for _ in range(steps):
         states, metrics = compiled(states, batch_s)
     jax.block_until_ready((states, metrics))
-    pipelined = (time.perf_counter() - t0) / steps
+    pipelined = (time.perf_counter() - t0) / (steps * k)
     train.check_finite(metrics)
     windows = num_seeds * batch
     memory, memory_kind = _peak_memory(jax.devices()[0])
@@ -180,6 +197,7 @@ def bench(
         "steps": steps,
         "overrides": overrides,
         "seed_loop": train.resolve_seed_loop(seed_loop, seed_mesh(num_seeds)),
+        "scan_steps": k,
     }
 
 
@@ -212,6 +230,13 @@ def main(argv=None) -> int:
         default=990.0,
         help="bf16 dense peak of the card (H100 SXM: 990)",
     )
+    parser.add_argument(
+        "--scan-steps",
+        type=int,
+        default=1,
+        help="training steps per call (lax.scan, as the training loop runs them; paper: 16); "
+        "times are per training step",
+    )
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
     args = parser.parse_args(argv)
 
@@ -235,6 +260,7 @@ def main(argv=None) -> int:
                 overrides,
                 args.peak_tflops,
                 args.seed_loop,
+                args.scan_steps,
             )
             rows.append(row)
             print(f"  done S={num_seeds} {dtype}: {row['step_ms']:.1f} ms/step", flush=True)
