@@ -32,7 +32,10 @@ from vitacphys_jax.config import (
 
 PUBLIC_PRESETS = ("paper", "cpu")
 TEST_PRESETS = ("tiny",)  # accepted, not advertised: for the test-suite's end-to-end runs
-DEFAULT_SCAN_STEPS = {"paper": 16, "cpu": 8, "tiny": 2}
+# Steps per device call. 1 for the cpu preset: on the CPU a step inside a lax.scan ran twice as
+# long as the same step alone (BENCHMARKS.md, "Scanned steps on the CPU"). The tiny preset keeps
+# 2 so that the tests run the scanned path, the paper preset's form.
+DEFAULT_SCAN_STEPS = {"paper": 16, "cpu": 1, "tiny": 2}
 DEFAULT_EVAL_BATCH = {"paper": 128, "cpu": 64, "tiny": 8}
 INCOMPLETE_EXIT_CODE = 3  # the run stopped early (time budget); `--resume` continues it
 
