@@ -148,13 +148,12 @@ def bench(
     lowered = step.lower(states, batch_s)
     compiled = lowered.compile()
     compile_s = time.perf_counter() - t0
-    # Counted on the lowered program: after GPU compilation, convolutions become cuDNN custom
-    # calls that the cost analysis does not count (it then reports ~2 instead of ~119 GFLOP per
-    # paper-preset window).
-    # Per training step: the cost analysis counts a scan's body once, not K times.
-    batch_1 = batch_s if k == 1 else jax.tree.map(lambda x: x[:, 0], batch_s)
+    # Counted on the lowered one-step program: after GPU compilation, convolutions become cuDNN
+    # custom calls that the cost analysis does not count (it then reports ~2 instead of ~119
+    # GFLOP per paper-preset window), and a scan's body would be counted once, not K times.
     flops = _flops(lowered) if k == 1 else float("nan")
-    if not math.isfinite(flops):
+    if not math.isfinite(flops):  # K > 1, or a backend without a lowered cost analysis
+        batch_1 = batch_s if k == 1 else jax.tree.map(lambda x: x[:, 0], batch_s)
         flops = flops_on_cpu(preset, num_seeds, dtype, batch, overrides, states, batch_1)
     # The compiled program itself: calling `step` would compile a second time.
     for _ in range(warmup):

@@ -21,11 +21,9 @@ name and renamed, so an interrupted run leaves only complete files; the next run
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import dataclasses
 import hashlib
 import json
-import multiprocessing
 import os
 import sys
 import time
@@ -49,6 +47,7 @@ from data_pipeline.dataset_format import (
     sha256_file,
     temporary_path,
 )
+from data_pipeline.workers import spawn_pool
 from vitacphys_jax.windows import flow_pairs
 
 FLOW_CACHE_VERSION = 1
@@ -275,12 +274,7 @@ def build_flow_cache(
             n_pairs, cpu_seconds = n_pairs + pairs, cpu_seconds + cpu
             bar.update()
     else:
-        context = multiprocessing.get_context(
-            "spawn"
-        )  # the parent may hold JAX threads; fork is unsafe
-        with concurrent.futures.ProcessPoolExecutor(
-            n_workers, mp_context=context, initializer=_init_worker
-        ) as pool:
+        with spawn_pool(n_workers, initializer=_init_worker) as pool:
             for _, pairs, cpu in pool.map(_flow_task, tasks, chunksize=1):
                 n_pairs, cpu_seconds = n_pairs + pairs, cpu_seconds + cpu
                 bar.update()

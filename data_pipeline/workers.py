@@ -1,4 +1,5 @@
-"""Worker-process pools of the data pipeline (episode writing, dataset validation and reading).
+"""Worker-process pools of the data pipeline (episode writing, dataset validation and reading,
+optical flow).
 
 HDF5 compresses and decompresses under a global lock, so threads do not help; the pools are of
 spawned processes, not forked ones, because the parent may hold a JAX runtime. Below 6 cores the
@@ -19,10 +20,12 @@ def default_processes() -> int:
     return 0 if cores < 6 else min(8, cores // 2)
 
 
-def spawn_pool(processes: int) -> ProcessPoolExecutor | None:
+def spawn_pool(processes: int, initializer=None) -> ProcessPoolExecutor | None:
     """A pool of `processes` spawned workers, or None for `processes=0` (work inline)."""
     if processes < 0:
         raise ValueError(f"processes must be >= 0, got {processes}")
     if processes == 0:
         return None
-    return ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"))
+    return ProcessPoolExecutor(
+        processes, mp_context=multiprocessing.get_context("spawn"), initializer=initializer
+    )

@@ -3,6 +3,7 @@
 import jax
 import numpy as np
 import pytest
+from test_validate import spy_on_pools
 
 from data_pipeline import flow_cache as FC
 from data_pipeline.dataset_format import (
@@ -89,10 +90,12 @@ def test_text_features_and_splits(loaded):
     assert not ood & {loaded.episodes.object_id[i] for i in split.train}
 
 
-def test_reading_in_worker_processes_loads_the_same_arrays(loaded):
+def test_reading_in_worker_processes_loads_the_same_arrays(loaded, monkeypatch):
+    pools = spy_on_pools(monkeypatch)
     again = load_dataset(
         loaded.dataset_dir, text_dim=16, build_flow=False, read_processes=2, progress=False
     )
+    assert len(pools) == 1 and pools[0] is not None  # the episodes came through workers
     assert again.episodes.episode_id == loaded.episodes.episode_id
     for name in ("rgb", "tactile", "rgb_flow", "tactile_flow", "length", "contact"):
         np.testing.assert_array_equal(

@@ -152,15 +152,30 @@ def test_cli_and_loader_report_every_problem(copy, capsys):
     assert sorted(map(str, info.value.problems)) == sorted(map(str, V.validate_dataset(copy)))
 
 
-def test_worker_processes_find_the_same_problems_in_the_same_order(copy):
+def spy_on_pools(monkeypatch):
+    """The pools `validate_dataset` starts (None for inline), recorded as they are made."""
+    pools = []
+
+    def spawn_pool(processes, **kwargs):
+        pools.append(real(processes, **kwargs))
+        return pools[-1]
+
+    real = V.spawn_pool
+    monkeypatch.setattr(V, "spawn_pool", spawn_pool)
+    return pools
+
+
+def test_worker_processes_find_the_same_problems_in_the_same_order(copy, monkeypatch):
     ids = list_episode_ids(copy)
     truncated = episode_path(copy, ids[5])
     truncated.write_bytes(truncated.read_bytes()[:20000])
     _rewrite_dataset(copy, ids[3], "timestamps", np.zeros(8))  # also a checksum mismatch
     with h5py.File(episode_path(copy, ids[1]), "a") as f:
         del f.attrs["protocol"]
+    pools = spy_on_pools(monkeypatch)
     inline = V.validate_dataset(copy, processes=0)
     fields = {p.field for p in inline}
     assert {"/timestamps", "sha256", "@protocol"} <= fields, inline
     assert any(p.file == f"episodes/{ids[5]}.hdf5" and "cannot" in p.message for p in inline)
     assert V.validate_dataset(copy, processes=2) == inline
+    assert pools[0] is None and pools[1] is not None  # inline, then a real pool
