@@ -145,17 +145,25 @@ def bench(
     k = scan_steps
     step, states, batch_s = setup(preset, num_seeds, dtype, batch, overrides, seed_loop, k)
     t0 = time.perf_counter()
-    lowered = step.lower(states, batch_s)
-    compiled = lowered.compile()
+    if hasattr(step, "one_seed"):
+        # The serial seed loop is S calls of one jitted program: its first call compiles it
+        # (the compile column then includes one step).
+        states, metrics = step(states, batch_s)
+        jax.block_until_ready((states, metrics))
+        compiled, flops = step, float("nan")
+    else:
+        lowered = step.lower(states, batch_s)
+        compiled = lowered.compile()
+        # Counted on the lowered one-step program: after GPU compilation, convolutions become
+        # cuDNN custom calls that the cost analysis does not count (it then reports ~2 instead of
+        # ~119 GFLOP per paper-preset window), and a scan's body would be counted once, not K
+        # times.
+        flops = _flops(lowered) if k == 1 else float("nan")
     compile_s = time.perf_counter() - t0
-    # Counted on the lowered one-step program: after GPU compilation, convolutions become cuDNN
-    # custom calls that the cost analysis does not count (it then reports ~2 instead of ~119
-    # GFLOP per paper-preset window), and a scan's body would be counted once, not K times.
-    flops = _flops(lowered) if k == 1 else float("nan")
     if not math.isfinite(flops):  # K > 1, or a backend without a lowered cost analysis
         batch_1 = batch_s if k == 1 else jax.tree.map(lambda x: x[:, 0], batch_s)
         flops = flops_on_cpu(preset, num_seeds, dtype, batch, overrides, states, batch_1)
-    # The compiled program itself: calling `step` would compile a second time.
+    # The compiled program itself: calling a jitted `step` would compile a second time.
     for _ in range(warmup):
         states, metrics = compiled(states, batch_s)
     jax.block_until_ready((states, metrics))
@@ -220,8 +228,8 @@ def main(argv=None) -> int:
         "--seed-loop",
         default="auto",
         choices=train.SEED_LOOPS,
-        help="vmap the step over seeds, unroll it into S copies, or auto (unroll on one "
-        "device, else vmap)",
+        help="vmap the step over seeds, unroll it into S copies, call a single-seed program "
+        "S times (serial), or auto (unroll on one device, else vmap)",
     )
     parser.add_argument(
         "--peak-tflops",
@@ -233,7 +241,7 @@ def main(argv=None) -> int:
         "--scan-steps",
         type=int,
         default=1,
-        help="training steps per call (lax.scan, as the training loop runs them; paper: 16); "
+        help="training steps per call (lax.scan, the training loop's --scan-steps); "
         "times are per training step",
     )
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")

@@ -32,10 +32,11 @@ from vitacphys_jax.config import (
 
 PUBLIC_PRESETS = ("paper", "cpu")
 TEST_PRESETS = ("tiny",)  # accepted, not advertised: for the test-suite's end-to-end runs
-# Steps per device call. 1 for the cpu preset: on the CPU a step inside a lax.scan ran twice as
-# long as the same step alone (BENCHMARKS.md, "Scanned steps on the CPU"). The tiny preset keeps
-# 2 so that the tests run the scanned path, the paper preset's form.
-DEFAULT_SCAN_STEPS = {"paper": 16, "cpu": 1, "tiny": 2}
+# Steps per device call. 1 for the real presets: on the CPU a step inside a lax.scan ran twice as
+# long as the same step alone, and on one GPU single steps issued back to back (as the training
+# loop issues them) beat 16 scanned ones (BENCHMARKS.md, "Scanned steps on the CPU" and "Steps
+# issued back to back"). The tiny preset keeps 2 so that the tests run the scanned path.
+DEFAULT_SCAN_STEPS = {"paper": 1, "cpu": 1, "tiny": 2}
 DEFAULT_EVAL_BATCH = {"paper": 128, "cpu": 64, "tiny": 8}
 INCOMPLETE_EXIT_CODE = 3  # the run stopped early (time budget); `--resume` continues it
 
@@ -275,9 +276,9 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
         "--seed-loop",
         choices=SEED_LOOPS,
         default="auto",
-        help="how the seeds share a device: one vmapped step, or S unrolled copies of the step "
-        "(auto: unrolled on a single device); same results up to rounding, so a run may "
-        "resume with another choice",
+        help="how the seeds share a device: one vmapped step, S unrolled copies of the step in "
+        "one program, or S calls of a single-seed program (serial) (auto: unrolled on a single "
+        "device); same results up to rounding, so a run may resume with another choice",
     )
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
     run.add_argument(

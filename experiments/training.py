@@ -5,13 +5,16 @@
   run replays exactly the order an uninterrupted one would have used (and the train step's keys
   are fold_in(key, step), see vitacphys_jax.train).
 - All seeds take the same number of steps per epoch: the largest seed's number of full batches,
-  rounded up to whole chunks of K scanned steps (one device call each, the window gather fused
-  in); a seed with fewer windows repeats the start of its shuffled epoch to fill its batches.
-- After each chunk the losses are checked (NonFiniteLossError names step, seed and task; the last
-  good checkpoint stays on disk). After each epoch: validation (if the split has any), and an
-  orbax checkpoint, written in the background while the next epoch trains (every exit from
-  `train_seeds` waits for it). A time budget stops the run cleanly between chunks, with a
-  checkpoint, so that `--resume` continues mid-epoch; the result equals an uninterrupted run.
+  whatever K is; they run in chunks of K scanned steps (one device call each, the window gather
+  fused in; K is the largest divisor of the epoch's steps up to the requested one). A seed with
+  fewer windows repeats the start of its shuffled epoch to fill its batches.
+- A chunk's losses are read and checked while the next chunk runs (reading them waits for the
+  device, and the host issuing the next call meanwhile keeps the device busy); NonFiniteLossError
+  names step, seed and task, and the last good checkpoint stays on disk.
+- After each epoch: validation (if the split has any), and an orbax checkpoint, written in the
+  background while the next epoch trains (every exit from `train_seeds` waits for it). A time
+  budget stops the run cleanly between chunks, with a checkpoint, so that `--resume` continues
+  mid-epoch; the result equals an uninterrupted run.
 - Validation is for the curves only: the reported model is the one after the last epoch (the
   paper gives no model-selection rule).
 """
@@ -82,15 +85,19 @@ def _windows_of(host: HostTables, episodes: np.ndarray, per_episode: int | None)
 def plan_epochs(
     host: HostTables, train_episodes: Sequence[np.ndarray], train_cfg: TrainConfig, scan_steps: int
 ) -> TrainPlan:
-    """Chunking of an epoch: as few padded steps as possible with chunks of at most scan_steps."""
+    """Chunking of an epoch into device calls of at most scan_steps scanned steps.
+
+    The number of steps per epoch is the largest seed's windows // batch size whatever
+    scan_steps is: a chunk takes the largest divisor of it up to scan_steps, so that scan_steps
+    changes how the steps are executed, never which steps are taken (an epoch of a prime number
+    of steps runs one step per call).
+    """
     counts = tuple(_windows_of(host, e, train_cfg.windows_per_episode) for e in train_episodes)
     if min(counts) == 0:
         raise ValueError("a seed's split has no training windows")
-    raw = max(1, max(counts) // train_cfg.batch_size)
-    chunks = -(-raw // scan_steps)
-    return TrainPlan(
-        chunk_steps=-(-raw // chunks), chunks_per_epoch=chunks, windows_per_seed=counts
-    )
+    steps = max(1, max(counts) // train_cfg.batch_size)
+    k = max(d for d in range(1, min(scan_steps, steps) + 1) if steps % d == 0)
+    return TrainPlan(chunk_steps=k, chunks_per_epoch=steps // k, windows_per_seed=counts)
 
 
 def epoch_order(
@@ -218,6 +225,21 @@ def train_seeds(
             manager, epoch * plan.steps_per_epoch + chunk * k, states, meta, block=block
         )
 
+    def collect(metrics_dev: dict | None, epoch: int) -> None:
+        """Read one chunk's metrics (waits for that chunk), check them and add them up."""
+        if metrics_dev is None:
+            return
+        metrics = {n: np.asarray(v).reshape(num_seeds, k) for n, v in metrics_dev.items()}
+        train.check_finite(metrics)
+        for n in LOGGED:
+            if n in metrics:
+                sums[n] = sums.get(n, np.zeros(num_seeds)) + metrics[n].sum(axis=1)
+        bar.update(k)
+        bar.set_postfix(
+            epoch=f"{epoch + 1}/{train_cfg.epochs}",
+            **{t[:5]: f"{metrics[f'loss/{t}'].mean():.3f}" for t in TASKS},
+        )
+
     chunk_seconds, val_seconds, chunks_now = 0.0, 0.0, 0
     bar = tqdm(
         total=total_steps,
@@ -244,27 +266,20 @@ def train_seeds(
             shape = (num_seeds, plan.chunks_per_epoch, k, train_cfg.batch_size)
             episode_SCKB = np.stack([o[0] for o in orders]).reshape(shape)
             t_SCKB = np.stack([o[1] for o in orders]).reshape(shape)
+            pending = None  # the metrics of the chunk in flight, on the device
             while chunk < plan.chunks_per_epoch:
                 t0 = time.monotonic()
                 ep, tt = episode_SCKB[:, chunk], t_SCKB[:, chunk]
                 if k == 1:
                     ep, tt = ep[:, 0], tt[:, 0]
                 states, metrics = step_fn(states, dataset, ep, tt)
-                metrics = {n: np.asarray(v).reshape(num_seeds, k) for n, v in metrics.items()}
-                train.check_finite(metrics)
-                for n in LOGGED:
-                    if n in metrics:
-                        sums[n] = sums.get(n, np.zeros(num_seeds)) + metrics[n].sum(axis=1)
+                collect(pending, epoch)
+                pending = metrics
                 chunk += 1
                 chunks_now += 1
                 chunk_seconds = time.monotonic() - t0
                 if chunks_now == 1:
                     seconds["first chunk"] = chunk_seconds
-                bar.update(k)
-                bar.set_postfix(
-                    epoch=f"{epoch + 1}/{train_cfg.epochs}",
-                    **{t[:5]: f"{metrics[f'loss/{t}'].mean():.3f}" for t in TASKS},
-                )
                 step_now = epoch * plan.steps_per_epoch + chunk * k
                 stop = None
                 if controls.stop_after_steps is not None and step_now >= controls.stop_after_steps:
@@ -272,12 +287,15 @@ def train_seeds(
                 elif (
                     chunk < plan.chunks_per_epoch
                     and controls.deadline is not None
-                    and time.monotonic() + 1.5 * chunk_seconds + val_seconds > controls.deadline
+                    # going on waits for the chunk in flight, and stopping then for one more
+                    and time.monotonic() + 2.5 * chunk_seconds + val_seconds > controls.deadline
                 ):
                     stop = "stopped: the time budget is nearly spent"
                 if stop and chunk < plan.chunks_per_epoch:
+                    collect(pending, epoch)
                     save(block=True)
                     raise RunIncomplete(stop, epoch, step_now)
+            collect(pending, epoch)
             train_means = {n: (v / plan.steps_per_epoch).tolist() for n, v in sums.items()}
             record = {"epoch": epoch + 1, "train": train_means, "val": None}
             if val_cap != 0 and all(s.val.size for s in splits):

@@ -10,9 +10,11 @@ import contextlib
 import io
 import json
 import shutil
+import types
 
 import h5py
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy import stats
@@ -333,6 +335,29 @@ def test_cross_entropy_row_trains_and_evaluates(dataset, tmp_path):
     assert read(out / "config.json")["rows"]["cross_entropy"]["payload"]["model"]["head"] == "ce"
 
 
+@pytest.mark.parametrize(
+    "windows, scan_steps, chunk_steps, chunks",
+    # (windows of the largest seed at batch 4, requested K) -> K used x chunks, by hand
+    [
+        (48, 8, 6, 2),
+        (48, 16, 12, 1),
+        (48, 1, 1, 12),
+        (68, 8, 1, 17),
+        (256, 16, 16, 4),
+        (3, 4, 1, 1),
+    ],
+)
+def test_steps_per_epoch_do_not_depend_on_scan_steps(windows, scan_steps, chunk_steps, chunks):
+    host = types.SimpleNamespace(length=None, contact=None)
+    train = train_preset("tiny", windows_per_episode=1)
+    episodes = [np.arange(windows), np.arange(windows // 2)]
+    plan = plan_epochs(host, episodes, train, scan_steps)
+    assert train.batch_size == 4
+    assert (plan.chunk_steps, plan.chunks_per_epoch) == (chunk_steps, chunks)
+    assert plan.steps_per_epoch == max(1, windows // 4)
+    assert plan.windows_per_seed == (windows, windows // 2)
+
+
 def test_nan_loss_names_step_and_task_and_keeps_the_last_good_checkpoint(dataset, tmp_path):
     data = prepare_data(dataset, PhaseTimer(), flow_processes=0, progress=False, log=lambda m: None)
     model = model_preset("tiny", text_dim=data.text_dim)
@@ -368,6 +393,54 @@ def test_nan_loss_names_step_and_task_and_keeps_the_last_good_checkpoint(dataset
         train_seeds(dataset=poisoned, resume=True, controls=Controls(progress=False), **kwargs)
     manager = checkpoint.checkpoint_manager(tmp_path / "ckpt")
     assert checkpoint.latest_epoch(manager) == plan.steps_per_epoch
+
+
+def test_nan_in_an_epochs_last_chunk_is_caught_before_its_checkpoint(
+    dataset, tmp_path, monkeypatch
+):
+    # The loop reads a chunk's losses while the next one runs; the last chunk of an epoch must
+    # still be checked before the epoch's checkpoint is written.
+    data = prepare_data(dataset, PhaseTimer(), flow_processes=0, progress=False, log=lambda m: None)
+    model = model_preset("tiny", text_dim=data.text_dim)
+    train = train_preset("tiny", num_seeds=2, windows_per_episode=2)
+    splits = [data.loaded.split("held_out_object", s) for s in (0, 1)]
+    plan = plan_epochs(data.host, [s.train for s in splits], train, 2)
+    assert plan.chunks_per_epoch > 1
+    last = plan.steps_per_epoch - 1
+    real = training_module.train.make_train_step
+
+    def poisoning(*args, **kwargs):
+        step_fn = real(*args, **kwargs)
+
+        def step(*a):
+            states, metrics = step_fn(*a)
+            hit = metrics["step"] == last
+            metrics = dict(metrics, **{"loss/mass": jnp.where(hit, jnp.nan, metrics["loss/mass"])})
+            return states, metrics
+
+        return step
+
+    monkeypatch.setattr(training_module.train, "make_train_step", poisoning)
+    with pytest.raises(
+        NonFiniteLossError, match=rf"mass loss .* at step {last} of seed 0.*none yet"
+    ):
+        train_seeds(
+            dataset=data.loaded.windows,
+            host=data.host,
+            seeds=[0, 1],
+            splits=splits,
+            model_cfg=model,
+            train_cfg=train,
+            plan=plan,
+            checkpoint_dir=tmp_path / "ckpt",
+            resume=False,
+            fingerprint="f",
+            controls=Controls(progress=False),
+            val_cap=0,
+            eval_batch=8,
+        )
+    manager = checkpoint.checkpoint_manager(tmp_path / "ckpt")
+    assert checkpoint.latest_epoch(manager) is None
 
 
 def test_default_dataset_is_generated_once_atomically(tmp_path, monkeypatch):

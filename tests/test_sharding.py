@@ -1,9 +1,9 @@
 """The seed axis sharded over 4 forced host devices trains exactly like one device.
 
 XLA fixes the host device count at start-up, so the 4-device run happens in a subprocess (this
-file, run as a script). It trains S = 3 seeds three times: on the "seed" mesh (3 of the 4 devices:
-the largest count dividing S), on one device, and on one device with the seed loop unrolled; the
-test compares them. The model is the tiny preset without visual-tactile streams (sharding acts on
+file, run as a script). It trains S = 3 seeds four times: on the "seed" mesh (3 of the 4 devices:
+the largest count dividing S), on one device, and on one device with the seed loop unrolled and
+serial (one single-seed program called per seed); the test compares them. The model is the tiny preset without visual-tactile streams (sharding acts on
 the seed axis of every leaf alike, and this keeps the compiles cheap), with the cross-entropy head
 and DWA weighting, so that those paths train somewhere in the tests too.
 """
@@ -62,22 +62,26 @@ def main(out_path):
     assert jax.device_count() == 4, jax.devices()
     meshes = [seed_mesh(n).devices.size for n in (1, 2, 3, 4, 6)]
     assert train.resolve_seed_loop("auto", seed_mesh(S)) == "vmap"
-    with pytest.raises(ValueError, match="one device"):
-        train.resolve_seed_loop("unroll", seed_mesh(S))
+    for one_device_only in ("unroll", "serial"):
+        with pytest.raises(ValueError, match="one device"):
+            train.resolve_seed_loop(one_device_only, seed_mesh(S))
     with jax.numpy_rank_promotion("raise"):
         n_sharded, loss_sharded, params_sharded = _train(None, "auto")  # vmap across devices
         n_single, loss_single, params_single = _train(jax.devices()[:1], "vmap")
         n_unrolled, loss_unrolled, params_unrolled = _train(jax.devices()[:1], "unroll")
+        n_serial, loss_serial, params_serial = _train(jax.devices()[:1], "serial")
     np.savez(
         out_path,
         meshes=np.array(meshes),
-        devices=np.array([n_sharded, n_single, n_unrolled]),
+        devices=np.array([n_sharded, n_single, n_unrolled, n_serial]),
         loss_sharded=loss_sharded,
         loss_single=loss_single,
         loss_unrolled=loss_unrolled,
+        loss_serial=loss_serial,
         **{f"sharded/{k}": v for k, v in params_sharded.items()},
         **{f"single/{k}": v for k, v in params_single.items()},
         **{f"unrolled/{k}": v for k, v in params_unrolled.items()},
+        **{f"serial/{k}": v for k, v in params_serial.items()},
     )
 
 
@@ -98,12 +102,12 @@ def test_seed_sharding_over_four_devices_equals_one_device(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     got = np.load(out)
     np.testing.assert_array_equal(got["meshes"], [1, 2, 3, 4, 3])
-    np.testing.assert_array_equal(got["devices"], [3, 1, 1])
-    for other in ("sharded", "unrolled"):
+    np.testing.assert_array_equal(got["devices"], [3, 1, 1, 1])
+    for other in ("sharded", "unrolled", "serial"):
         np.testing.assert_allclose(got[f"loss_{other}"], got["loss_single"], rtol=1e-5)
     names = [k.split("/", 1)[1] for k in got.files if k.startswith("sharded/")]
     assert "dwa_weights" in names and len(names) > 1
-    for other in ("sharded", "unrolled"):
+    for other in ("sharded", "unrolled", "serial"):
         for name in names:
             np.testing.assert_allclose(
                 got[f"{other}/{name}"], got[f"single/{name}"], rtol=1e-5, atol=1e-7

@@ -95,6 +95,14 @@ def runs():
             out["single"].append((state, _host(metrics)))
             if i == 0:
                 out["batch0"] = jax.tree.map(lambda x: x[0, 0], batches)
+        # The serial seed loop: the K scanned steps of each seed by one single-seed program.
+        serial = train.make_train_step(MODEL, TRAIN, num_seeds=S, num_steps=K, seed_loop="serial")
+        batches = jax.tree.map(lambda x: x[episodes], dataset)  # (S, K, B, ...)
+        batches["t"] = ts
+        states = train.init_train_states(MODEL, TRAIN, keys, norms)
+        states, metrics = serial(states, batches)
+        out["serial"] = {"state": states, "metrics": _host(metrics)}
+        out["serial_cache_size"] = serial.one_seed._cache_size()
         return out
 
 
@@ -117,6 +125,21 @@ def test_vmapped_seeds_equal_single_seed_runs(runs):
     # GradNorm moved the weights, and they still sum to the number of tasks
     assert not np.allclose(vm["weights"], 1.0)
     np.testing.assert_allclose(vm["weights"].sum(axis=1), 3.0, rtol=1e-5)
+
+
+def test_serial_seed_loop_equals_the_vmapped_step(runs):
+    vm, serial = runs["vmapped"], runs["serial"]
+    tol = {"rtol": 2e-4, "atol": 2e-6}
+    for name in ("params", "batch_stats"):
+        got = traverse_util.flatten_dict(_host(getattr(serial["state"], name)))
+        for path, value in traverse_util.flatten_dict(vm[name]).items():
+            np.testing.assert_allclose(got[path], value, **tol, err_msg=str(path))
+    np.testing.assert_allclose(np.asarray(serial["state"].weighting.weights), vm["weights"], **tol)
+    for name in ["loss", "grad_norm"] + [f"loss/{t}" for t in TASKS]:
+        assert serial["metrics"][name].shape == (S, K)
+        np.testing.assert_allclose(serial["metrics"][name], vm["metrics"][name], **tol)
+    np.testing.assert_array_equal(np.asarray(serial["state"].step), K)
+    assert runs["serial_cache_size"] == 1  # one program for the S seeds
 
 
 def test_second_call_does_not_recompile(runs):
@@ -198,3 +221,7 @@ def test_eval_step_predictions(runs):
     z = np.asarray(preds["stiffness_normalized"])
     want = np.exp(z * np.asarray(norms.sigma)[:, None] + np.asarray(norms.mu)[:, None])
     np.testing.assert_allclose(preds["stiffness"], want, rtol=1e-5)
+    with jax.numpy_rank_promotion("raise"):
+        serial = train.make_eval_step(MODEL, num_seeds=S, seed_loop="serial")(stacked, batch)
+    for name, value in preds.items():
+        np.testing.assert_allclose(serial[name], value, rtol=1e-5, atol=1e-6, err_msg=name)

@@ -35,8 +35,9 @@ EXECUTION_FIELDS = ("rnn_unroll", "space_to_depth_stem", "max_pool_by_slices")
 HEADS = ("ordinal", "ce")
 COMPUTE_DTYPES = ("float32", "bfloat16")
 TASK_WEIGHTINGS = ("gradnorm", "manual", "dwa")
-# How seeds share one device: one vmapped step, or S unrolled copies (vitacphys_jax.train).
-SEED_LOOPS = ("auto", "vmap", "unroll")
+# How seeds share one device: one vmapped step, S unrolled copies in one program, or S calls of
+# a single-seed program (vitacphys_jax.train.resolve_seed_loop).
+SEED_LOOPS = ("auto", "vmap", "unroll", "serial")
 LR_SCHEDULES = ("constant", "cosine")
 
 # Streams removed by each ablation; a removed stream is never built, so its parameters do not exist.

@@ -306,7 +306,7 @@ def _with_inputs(step: Callable, gather: Gather | None, num_steps: int, carries_
 
 
 def resolve_seed_loop(seed_loop: str, mesh) -> str:
-    """ "vmap" or "unroll" for a mesh: "auto" unrolls on a single device, else vmaps.
+    """ "vmap", "unroll" or "serial" for a mesh: "auto" unrolls on a single device, else vmaps.
 
     vmap turns convolutions with per-seed kernels into grouped convolutions, which both backends
     run well below the speed of S plain ones. Unrolled (S plain copies of the step in one
@@ -314,14 +314,58 @@ def resolve_seed_loop(seed_loop: str, mesh) -> str:
     faster on one GPU (paper preset, bf16), for about twice the compile time (BENCHMARKS.md).
     Across several devices the vmap is the form that shards (one seed per device is then a plain
     convolution). A lax.map over seeds is no alternative: on CPU it ran about 12x slower.
+    "serial" issues S calls of one single-seed program per step, each updating its seed's slice
+    of the stacked, donated state (compiled once, for one seed; one device only).
     """
     if seed_loop not in SEED_LOOPS:
         raise ValueError(f"seed_loop must be one of {SEED_LOOPS}, got {seed_loop!r}")
     if seed_loop == "auto":
         return "unroll" if mesh.devices.size == 1 else "vmap"
-    if seed_loop == "unroll" and mesh.devices.size > 1:
-        raise ValueError("seed_loop='unroll' runs on one device; pass devices=[one device]")
+    if seed_loop in ("unroll", "serial") and mesh.devices.size > 1:
+        raise ValueError(f"seed_loop={seed_loop!r} runs on one device; pass devices=[one device]")
     return seed_loop
+
+
+def _serial_over_seeds(fn: Callable, num_seeds: int, gather: Gather | None, donate: bool, mesh):
+    """`fn` over a leading seed axis as S calls per step of one jitted single-seed program.
+
+    The program takes the whole stacked state and the seed index; it reads that seed's slice and
+    (training: donate=True, fn returns (state, metrics)) writes the new one back into the donated
+    stack, in place. The per-seed inputs are sliced on the way in; outputs are stacked to (S, ...).
+    The returned function carries the program as `.one_seed` (for compile timing and FLOPs).
+    """
+    seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
+    shared = 0 if gather is None else 1  # the dataset: one for all seeds
+
+    def one_seed(states, i, *inputs):
+        state = jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), states)
+        if not donate:
+            return fn(state, *inputs)
+        new, metrics = fn(state, *inputs)
+        put = jax.lax.dynamic_update_index_in_dim
+        return jax.tree.map(lambda x, n: put(x, n, i, 0), states, new), metrics
+
+    per_seed = (replicated,) * (1 if gather is None else 3)
+    program = jax.jit(
+        one_seed,
+        donate_argnums=(0,) if donate else (),
+        in_shardings=(seeds, replicated) + per_seed,
+        out_shardings=(seeds, replicated) if donate else replicated,
+    )
+
+    def over_seeds(states, *args):
+        outs = []
+        for i in range(num_seeds):
+            mine = [jax.tree.map(lambda x, i=i: x[i], a) for a in args[shared:]]
+            out = program(states, np.int32(i), *args[:shared], *mine)
+            if donate:
+                states, out = out
+            outs.append(out)
+        stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+        return (states, stacked) if donate else stacked
+
+    over_seeds.one_seed = program
+    return over_seeds
 
 
 def _jit_over_seeds(
@@ -332,11 +376,15 @@ def _jit_over_seeds(
     devices,
     seed_loop: str = "auto",
 ):
-    """jit of `fn` over a leading seed axis: vmapped, or unrolled into S copies of the step."""
+    """jit of `fn` over a leading seed axis: vmapped, unrolled into S copies of the step, or
+    (serial) one single-seed program called S times; donate=True for training steps."""
     mesh = seed_mesh(num_seeds, None if devices is None else list(devices))
     seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
     in_axes = (0, 0) if gather is None else (0, None, 0, 0)
-    if resolve_seed_loop(seed_loop, mesh) == "vmap":
+    loop = resolve_seed_loop(seed_loop, mesh)
+    if loop == "serial":
+        return _serial_over_seeds(fn, num_seeds, gather, donate, mesh)
+    if loop == "vmap":
         over_seeds = jax.vmap(fn, in_axes=in_axes)
     else:
 
@@ -379,7 +427,8 @@ def make_train_step(
     ((S, K, B)). Metrics have leaves (S,) ((S, K): one entry per step, so a NaN can be located).
     num_seeds (default train_cfg.num_seeds) and devices (default: all) fix the sharding of the
     seed axis. seed_loop: "vmap" (one batched step), "unroll" (S copies of the step, one device
-    only) or "auto" (unroll on a single device, where it is faster; see `resolve_seed_loop`);
+    only), "serial" (S calls of a single-seed program per step, one device only) or "auto"
+    (unroll on a single device, where it is faster; see `resolve_seed_loop`);
     the results agree to rounding. Calls with the same arguments return the same function, so
     nothing recompiles.
     """
