@@ -240,7 +240,7 @@ def train_seeds(
             **{t[:5]: f"{metrics[f'loss/{t}'].mean():.3f}" for t in TASKS},
         )
 
-    chunk_seconds, val_seconds, chunks_now = 0.0, 0.0, 0
+    estimate, val_seconds, chunks_now = 0.0, 0.0, 0  # estimate: seconds per chunk
     bar = tqdm(
         total=total_steps,
         initial=done,
@@ -280,6 +280,8 @@ def train_seeds(
                 chunk_seconds = time.monotonic() - t0
                 if chunks_now == 1:
                     seconds["first chunk"] = chunk_seconds
+                # The first call of an invocation compiles: its time says nothing of the next.
+                estimate = chunk_seconds if chunks_now > 1 else 0.0
                 step_now = epoch * plan.steps_per_epoch + chunk * k
                 stop = None
                 if controls.stop_after_steps is not None and step_now >= controls.stop_after_steps:
@@ -288,7 +290,7 @@ def train_seeds(
                     chunk < plan.chunks_per_epoch
                     and controls.deadline is not None
                     # going on waits for the chunk in flight, and stopping then for one more
-                    and time.monotonic() + 2.5 * chunk_seconds + val_seconds > controls.deadline
+                    and time.monotonic() + 2.5 * estimate + val_seconds > controls.deadline
                 ):
                     stop = "stopped: the time budget is nearly spent"
                 if stop and chunk < plan.chunks_per_epoch:
@@ -322,7 +324,7 @@ def train_seeds(
                 if (
                     controls.deadline is not None
                     and chunks_now
-                    and time.monotonic() + 1.5 * chunk_seconds + val_seconds > controls.deadline
+                    and time.monotonic() + 1.5 * estimate + val_seconds > controls.deadline
                 ):
                     raise RunIncomplete("stopped: the time budget is nearly spent", epoch, step_now)
     except train.NonFiniteLossError as error:

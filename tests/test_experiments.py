@@ -358,41 +358,48 @@ def test_steps_per_epoch_do_not_depend_on_scan_steps(windows, scan_steps, chunk_
     assert plan.windows_per_seed == (windows, windows // 2)
 
 
-def test_nan_loss_names_step_and_task_and_keeps_the_last_good_checkpoint(dataset, tmp_path):
+def _direct_training(dataset, tmp_path):
+    """`train_seeds` keyword arguments of a 2-seed tiny held-out run (as `common`: no recompile)."""
     data = prepare_data(dataset, PhaseTimer(), flow_processes=0, progress=False, log=lambda m: None)
-    model = model_preset("tiny", text_dim=data.text_dim)
-    train = train_preset("tiny", num_seeds=2, windows_per_episode=2)  # as `common`: no recompile
+    train = train_preset("tiny", num_seeds=2, windows_per_episode=2)
     splits = [data.loaded.split("held_out_object", s) for s in (0, 1)]
-    plan = plan_epochs(data.host, [s.train for s in splits], train, 2)
-    kwargs = {
+    return {
+        "dataset": data.loaded.windows,
         "host": data.host,
         "seeds": [0, 1],
         "splits": splits,
-        "model_cfg": model,
+        "model_cfg": model_preset("tiny", text_dim=data.text_dim),
         "train_cfg": train,
-        "plan": plan,
+        "plan": plan_epochs(data.host, [s.train for s in splits], train, 2),
         "checkpoint_dir": tmp_path / "ckpt",
         "fingerprint": "f",
         "val_cap": 0,
         "eval_batch": 8,
     }
-    good = data.loaded.windows
+
+
+def _wrap_train_step(monkeypatch, wrap):
+    """Make the training loop's step `wrap(step)` (wrap gets and returns a step function)."""
+    real = training_module.train.make_train_step
+    monkeypatch.setattr(
+        training_module.train, "make_train_step", lambda *a, **k: wrap(real(*a, **k))
+    )
+
+
+def test_nan_loss_names_step_and_task_and_keeps_the_last_good_checkpoint(dataset, tmp_path):
+    kwargs = _direct_training(dataset, tmp_path)
+    spe = kwargs["plan"].steps_per_epoch
     with pytest.raises(RunIncomplete, match="after epoch 1"):
-        train_seeds(
-            dataset=good,
-            resume=False,
-            controls=Controls(stop_after_epoch=1, progress=False),
-            **kwargs,
-        )
+        train_seeds(resume=False, controls=Controls(stop_after_epoch=1, progress=False), **kwargs)
+    good = kwargs.pop("dataset")
     poisoned = good._replace(stiffness=-good.stiffness)  # log of a negative stiffness: NaN
     with pytest.raises(
         NonFiniteLossError,
-        match=rf"stiffness loss .* at step {plan.steps_per_epoch} of seed 0.*"
-        rf"last good checkpoint: step {plan.steps_per_epoch}",
+        match=rf"stiffness loss .* at step {spe} of seed 0.*last good checkpoint: step {spe}",
     ):
         train_seeds(dataset=poisoned, resume=True, controls=Controls(progress=False), **kwargs)
     manager = checkpoint.checkpoint_manager(tmp_path / "ckpt")
-    assert checkpoint.latest_epoch(manager) == plan.steps_per_epoch
+    assert checkpoint.latest_epoch(manager) == spe
 
 
 def test_nan_in_an_epochs_last_chunk_is_caught_before_its_checkpoint(
@@ -400,47 +407,60 @@ def test_nan_in_an_epochs_last_chunk_is_caught_before_its_checkpoint(
 ):
     # The loop reads a chunk's losses while the next one runs; the last chunk of an epoch must
     # still be checked before the epoch's checkpoint is written.
-    data = prepare_data(dataset, PhaseTimer(), flow_processes=0, progress=False, log=lambda m: None)
-    model = model_preset("tiny", text_dim=data.text_dim)
-    train = train_preset("tiny", num_seeds=2, windows_per_episode=2)
-    splits = [data.loaded.split("held_out_object", s) for s in (0, 1)]
-    plan = plan_epochs(data.host, [s.train for s in splits], train, 2)
-    assert plan.chunks_per_epoch > 1
-    last = plan.steps_per_epoch - 1
-    real = training_module.train.make_train_step
+    kwargs = _direct_training(dataset, tmp_path)
+    assert kwargs["plan"].chunks_per_epoch > 1
+    last = kwargs["plan"].steps_per_epoch - 1
 
-    def poisoning(*args, **kwargs):
-        step_fn = real(*args, **kwargs)
-
-        def step(*a):
-            states, metrics = step_fn(*a)
-            hit = metrics["step"] == last
-            metrics = dict(metrics, **{"loss/mass": jnp.where(hit, jnp.nan, metrics["loss/mass"])})
-            return states, metrics
+    def poisoning(step_fn):
+        def step(*args):
+            states, metrics = step_fn(*args)
+            nan = jnp.where(metrics["step"] == last, jnp.nan, metrics["loss/mass"])
+            return states, dict(metrics, **{"loss/mass": nan})
 
         return step
 
-    monkeypatch.setattr(training_module.train, "make_train_step", poisoning)
+    _wrap_train_step(monkeypatch, poisoning)
     with pytest.raises(
         NonFiniteLossError, match=rf"mass loss .* at step {last} of seed 0.*none yet"
     ):
-        train_seeds(
-            dataset=data.loaded.windows,
-            host=data.host,
-            seeds=[0, 1],
-            splits=splits,
-            model_cfg=model,
-            train_cfg=train,
-            plan=plan,
-            checkpoint_dir=tmp_path / "ckpt",
-            resume=False,
-            fingerprint="f",
-            controls=Controls(progress=False),
-            val_cap=0,
-            eval_batch=8,
-        )
+        train_seeds(resume=False, controls=Controls(progress=False), **kwargs)
     manager = checkpoint.checkpoint_manager(tmp_path / "ckpt")
     assert checkpoint.latest_epoch(manager) is None
+
+
+def test_time_budget_does_not_take_the_compiling_call_for_a_chunks_time(
+    dataset, tmp_path, monkeypatch
+):
+    # A fake clock: the first call (the compiling one) takes 100 s, every later one 1 s. With a
+    # budget of 150 s the run has time for all its chunks (2 epochs x 3), so it must not stop
+    # after the first one, as it would if 100 s per chunk were expected.
+    kwargs = _direct_training(dataset, tmp_path)
+    assert kwargs["plan"].chunks_per_epoch * kwargs["train_cfg"].epochs == 6
+    clock = {"now": 0.0, "calls": 0}
+
+    def timed(step_fn):
+        def step(*args):
+            clock["now"] += 100.0 if clock["calls"] == 0 else 1.0
+            clock["calls"] += 1
+            return step_fn(*args)
+
+        return step
+
+    _wrap_train_step(monkeypatch, timed)
+    monkeypatch.setattr(
+        training_module, "time", types.SimpleNamespace(monotonic=lambda: clock["now"])
+    )
+    result = train_seeds(resume=False, controls=Controls(deadline=150.0, progress=False), **kwargs)
+    assert len(result.history) == 2 and clock["calls"] == 6
+    # and a budget that the chunks after the compiling one would overrun still stops the run
+    clock.update(now=0.0, calls=0)
+    with pytest.raises(RunIncomplete, match="time budget"):
+        train_seeds(
+            resume=False,
+            controls=Controls(deadline=103.0, progress=False),
+            **dict(kwargs, checkpoint_dir=tmp_path / "ckpt2"),
+        )
+    assert clock["calls"] < 6
 
 
 def test_default_dataset_is_generated_once_atomically(tmp_path, monkeypatch):
