@@ -36,6 +36,22 @@ def _format_cell(value: Any) -> str:
     return str(value)
 
 
+def _object_id_problems(object_id: Any, i: int, seen: set) -> list[Problem]:
+    """Problems of row i's object_id (pattern, uniqueness); adds it to `seen`."""
+    if object_id is None:
+        return []
+    problems = []
+    field = f"row {i + 1}.object_id"
+    if not ID_PATTERN.match(str(object_id)):
+        problems.append(
+            Problem(OBJECTS_FILE, field, f"{object_id!r} must match {ID_PATTERN.pattern}")
+        )
+    if object_id in seen:
+        problems.append(Problem(OBJECTS_FILE, field, f"duplicate {object_id!r}"))
+    seen.add(object_id)
+    return problems
+
+
 def object_columns(rows: list[dict]) -> list[str]:
     """Column order: required, known optional (canonical order), then extras by first use."""
     present = []
@@ -61,21 +77,7 @@ def write_objects_table(dataset_dir: str | os.PathLike, rows: list[dict]) -> Non
         for column in REQUIRED_COLUMNS:
             if row.get(column) is None or row.get(column) == "":
                 problems.append(Problem(OBJECTS_FILE, f"row {i + 1}.{column}", "missing value"))
-        object_id = row.get("object_id")
-        if object_id is not None:
-            if not ID_PATTERN.match(str(object_id)):
-                problems.append(
-                    Problem(
-                        OBJECTS_FILE,
-                        f"row {i + 1}.object_id",
-                        f"{object_id!r} must match {ID_PATTERN.pattern}",
-                    )
-                )
-            if object_id in seen:
-                problems.append(
-                    Problem(OBJECTS_FILE, f"row {i + 1}.object_id", f"duplicate {object_id!r}")
-                )
-            seen.add(object_id)
+        problems += _object_id_problems(row.get("object_id"), i, seen)
     if problems:
         raise DatasetError(problems)
     columns = object_columns(rows)
@@ -142,21 +144,7 @@ def parse_objects_table(dataset_dir: str | os.PathLike) -> tuple[list[dict], lis
                     row[column] = None
             else:
                 row[column] = text
-        object_id = row.get("object_id")
-        if object_id is not None:
-            if not ID_PATTERN.match(object_id):
-                problems.append(
-                    Problem(
-                        OBJECTS_FILE,
-                        f"row {i + 1}.object_id",
-                        f"{object_id!r} must match {ID_PATTERN.pattern}",
-                    )
-                )
-            if object_id in seen:
-                problems.append(
-                    Problem(OBJECTS_FILE, f"row {i + 1}.object_id", f"duplicate {object_id!r}")
-                )
-            seen.add(object_id)
+        problems += _object_id_problems(row.get("object_id"), i, seen)
         rows.append(row)
     return rows, problems
 
