@@ -145,7 +145,7 @@ def bench(
     k = scan_steps
     step, states, batch_s = setup(preset, num_seeds, dtype, batch, overrides, seed_loop, k)
     t0 = time.perf_counter()
-    if hasattr(step, "one_seed"):
+    if train.resolve_seed_loop(seed_loop, seed_mesh(num_seeds)) == "serial":
         # The serial seed loop is S calls of one jitted program: its first call compiles it
         # (the compile column then includes one step).
         states, metrics = step(states, batch_s)

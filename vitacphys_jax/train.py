@@ -326,16 +326,26 @@ def resolve_seed_loop(seed_loop: str, mesh) -> str:
     return seed_loop
 
 
-def _serial_over_seeds(fn: Callable, num_seeds: int, gather: Gather | None, donate: bool, mesh):
+def _of_seed(args: tuple, in_axes: tuple, i: int) -> list:
+    """Seed i's slice of every argument with a seed axis (in_axes 0); the others as they are."""
+    return [a if ax is None else jax.tree.map(lambda x: x[i], a) for a, ax in zip(args, in_axes)]
+
+
+def _stack(outs: list) -> Any:
+    """Per-seed outputs stacked on a new leading seed axis."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+
+
+def _serial_over_seeds(fn: Callable, num_seeds: int, in_axes: tuple, donate: bool, mesh):
     """`fn` over a leading seed axis as S calls per step of one jitted single-seed program.
 
     The program takes the whole stacked state and the seed index; it reads that seed's slice and
     (training: donate=True, fn returns (state, metrics)) writes the new one back into the donated
-    stack, in place. The per-seed inputs are sliced on the way in; outputs are stacked to (S, ...).
-    The returned function carries the program as `.one_seed` (for compile timing and FLOPs).
+    stack, in place. in_axes: of the inputs after the state (0: sliced per seed on the way in,
+    None: shared). Outputs are stacked to (S, ...). The returned function carries the program as
+    `.one_seed` (one compilation serves every seed).
     """
     seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
-    shared = 0 if gather is None else 1  # the dataset: one for all seeds
 
     def one_seed(states, i, *inputs):
         state = jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), states)
@@ -345,24 +355,21 @@ def _serial_over_seeds(fn: Callable, num_seeds: int, gather: Gather | None, dona
         put = jax.lax.dynamic_update_index_in_dim
         return jax.tree.map(lambda x, n: put(x, n, i, 0), states, new), metrics
 
-    per_seed = (replicated,) * (1 if gather is None else 3)
     program = jax.jit(
         one_seed,
         donate_argnums=(0,) if donate else (),
-        in_shardings=(seeds, replicated) + per_seed,
+        in_shardings=(seeds, replicated) + (replicated,) * len(in_axes),
         out_shardings=(seeds, replicated) if donate else replicated,
     )
 
-    def over_seeds(states, *args):
+    def over_seeds(states, *inputs):
         outs = []
         for i in range(num_seeds):
-            mine = [jax.tree.map(lambda x, i=i: x[i], a) for a in args[shared:]]
-            out = program(states, np.int32(i), *args[:shared], *mine)
+            out = program(states, np.int32(i), *_of_seed(inputs, in_axes, i))
             if donate:
                 states, out = out
             outs.append(out)
-        stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
-        return (states, stacked) if donate else stacked
+        return (states, _stack(outs)) if donate else _stack(outs)
 
     over_seeds.one_seed = program
     return over_seeds
@@ -383,22 +390,13 @@ def _jit_over_seeds(
     in_axes = (0, 0) if gather is None else (0, None, 0, 0)
     loop = resolve_seed_loop(seed_loop, mesh)
     if loop == "serial":
-        return _serial_over_seeds(fn, num_seeds, gather, donate, mesh)
+        return _serial_over_seeds(fn, num_seeds, in_axes[1:], donate, mesh)
     if loop == "vmap":
         over_seeds = jax.vmap(fn, in_axes=in_axes)
     else:
 
         def over_seeds(*args):
-            outs = [
-                fn(
-                    *[
-                        a if ax is None else jax.tree.map(lambda x, i=i: x[i], a)
-                        for a, ax in zip(args, in_axes)
-                    ]
-                )
-                for i in range(num_seeds)
-            ]
-            return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+            return _stack([fn(*_of_seed(args, in_axes, i)) for i in range(num_seeds)])
 
     return jax.jit(
         over_seeds,
