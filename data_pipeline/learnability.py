@@ -13,6 +13,11 @@ object's episodes are in one fold):
   fill), the information a describer of the pre-contact frames has.
 
 For the benchmark to be meaningful, touch must beat looks on mass and friction.
+
+Stiffness gets the same two feature sets in a ridge regression of log stiffness (the scale on
+which the model's stiffness head is trained), scored on held-out objects by the Pearson r of the
+log values and by MAPE in N/mm, beside the constant prediction (the training folds' mean) that
+any regressor must beat.
 """
 
 from __future__ import annotations
@@ -23,11 +28,22 @@ from pathlib import Path
 
 import numpy as np
 
-from data_pipeline.dataset_format import episode_path, list_episode_ids, read_episode, read_objects_table
+from data_pipeline.dataset_format import (
+    episode_path,
+    list_episode_ids,
+    read_episode,
+    read_objects_table,
+)
 from data_pipeline.ontology import read_ontology
 from vitacphys_jax import annotation
 
-APPEARANCE_CATEGORICAL = ("appearance_shape", "appearance_color", "appearance_material", "appearance_finish", "appearance_fill")
+APPEARANCE_CATEGORICAL = (
+    "appearance_shape",
+    "appearance_color",
+    "appearance_material",
+    "appearance_finish",
+    "appearance_fill",
+)
 
 
 def tactile_features(tactile_T180x40: np.ndarray, contact_index: int) -> np.ndarray:
@@ -49,7 +65,12 @@ def tactile_features(tactile_T180x40: np.ndarray, contact_index: int) -> np.ndar
     return np.concatenate(
         [
             [np.log1p(100 * late), np.log1p(100 * g_T.max()), np.log1p(100 * early)],
-            [np.log((late + 1e-3) / (early + 1e-3)), swing, np.log1p(area_T[T - 10 :].mean()), drift],
+            [
+                np.log((late + 1e-3) / (early + 1e-3)),
+                swing,
+                np.log1p(area_T[T - 10 :].mean()),
+                drift,
+            ],
             [float(np.argmax(g_T)) / T, np.std(np.diff(g_T)) / (g_T.mean() + 1e-6)],
             profile,
         ]
@@ -62,43 +83,66 @@ def appearance_features(rows: list[dict]) -> dict[str, np.ndarray]:
     out = {}
     for r in rows:
         dims = np.array([float(v) for v in str(r["appearance_size_mm"]).split("x")])
-        onehot = [np.array([str(r.get(c, "")) == v for v in vocab[c]], float) for c in APPEARANCE_CATEGORICAL]
+        onehot = [
+            np.array([str(r.get(c, "")) == v for v in vocab[c]], float)
+            for c in APPEARANCE_CATEGORICAL
+        ]
         out[r["object_id"]] = np.concatenate([np.log(dims), [np.log(dims).sum()], *onehot])
     return out
 
 
 def episode_table(dataset_dir: str | Path):
-    """Features and labels of every episode: (X_tactile, X_appearance, y_mass, y_friction, groups)."""
+    """Features and labels of every episode.
+
+    Returns (X_tactile, X_appearance, y_mass, y_friction, groups, stiffness): feature matrices
+    `(E, F)`, class labels `(E,)` int, object ids `(E,)` and stiffness labels `(E,)` in N/mm.
+    """
     dataset_dir = Path(dataset_dir)
     rows = read_objects_table(dataset_dir)
     by_id = {r["object_id"]: r for r in rows}
     ontology = read_ontology(dataset_dir)
     looks = appearance_features(rows)
-    xt, xa, ym, yf, groups = [], [], [], [], []
+    xt, xa, ym, yf, groups, stiffness = [], [], [], [], [], []
     for eid in list_episode_ids(dataset_dir):
         ep = read_episode(episode_path(dataset_dir, eid), fields=("tactile",))
         attrs = ep["attrs"]
         obj = by_id[attrs["object_id"]]
         protocol = float(attrs["protocol"] == "shaking")
-        xt.append(np.concatenate([tactile_features(ep["tactile"], attrs["contact_index"]), [protocol]]))
+        xt.append(
+            np.concatenate([tactile_features(ep["tactile"], attrs["contact_index"]), [protocol]])
+        )
         xa.append(np.concatenate([looks[obj["object_id"]], [protocol]]))
         ym.append(int(ontology.mass_class(obj["mass_g_mean"])))
         yf.append(int(ontology.friction_class(obj["friction_mean"])))
         groups.append(obj["object_id"])
-    return np.array(xt), np.array(xa), np.array(ym), np.array(yf), np.array(groups)
+        stiffness.append(float(obj["stiffness_n_per_mm_mean"]))
+    return (
+        np.array(xt),
+        np.array(xa),
+        np.array(ym),
+        np.array(yf),
+        np.array(groups),
+        np.array(stiffness),
+    )
 
 
-def heldout_accuracy(X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5, seed: int = 0) -> float:
-    """Mean episode accuracy of a standardised logistic regression over object-grouped folds."""
-    from sklearn.linear_model import LogisticRegression
-    from sklearn.model_selection import GroupKFold
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
-
+def object_folds(groups: np.ndarray, folds: int, seed: int) -> np.ndarray:
+    """Fold index `(E,)` of each episode: objects shuffled by `seed`, dealt round-robin to folds."""
     objects = np.unique(groups)
     rng = np.random.default_rng(seed)
     fold_of = dict(zip(rng.permutation(objects), np.arange(len(objects)) % folds))
-    fold_ids = np.array([fold_of[g] for g in groups])
+    return np.array([fold_of[g] for g in groups])
+
+
+def heldout_accuracy(
+    X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5, seed: int = 0
+) -> float:
+    """Mean episode accuracy of a standardised logistic regression over object-grouped folds."""
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    fold_ids = object_folds(groups, folds, seed)
     correct = 0
     for k in range(folds):
         test = fold_ids == k
@@ -108,22 +152,57 @@ def heldout_accuracy(X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: in
         model = make_pipeline(StandardScaler(), LogisticRegression(C=0.5, max_iter=2000))
         model.fit(X[train], y[train])
         correct += (model.predict(X[test]) == y[test]).sum()
-    assert GroupKFold  # grouped by construction above (fold_of maps each object to one fold)
     return correct / len(y)
 
 
+def heldout_stiffness(
+    X: np.ndarray | None, stiffness: np.ndarray, groups: np.ndarray, folds: int = 5, seed: int = 0
+) -> dict[str, float]:
+    """Held-out-object stiffness regression: ridge on standardised `X` `(E, F)` predicting log stiffness.
+
+    `X=None` predicts each test fold with the training folds' mean log stiffness. Returns the
+    Pearson r between true and predicted log stiffness and the MAPE (percent) in N/mm over all
+    episodes.
+    """
+    from sklearn.linear_model import Ridge
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    y = np.log(stiffness)
+    fold_ids = object_folds(groups, folds, seed)
+    pred = np.empty_like(y)
+    for k in range(folds):
+        test = fold_ids == k
+        if not test.any():
+            continue
+        train = ~test
+        if X is None:
+            pred[test] = y[train].mean()
+        else:
+            model = make_pipeline(StandardScaler(), Ridge(alpha=1.0))
+            model.fit(X[train], y[train])
+            pred[test] = model.predict(X[test])
+    r = float(np.corrcoef(y, pred)[0, 1]) if np.std(pred) > 0 else 0.0
+    mape = float(100 * np.mean(np.abs(np.exp(pred) - stiffness) / stiffness))
+    return {"pearson_r_log": r, "mape": mape}
+
+
 def probe(dataset_dir: str | Path, folds: int = 5) -> dict:
-    xt, xa, ym, yf, groups = episode_table(dataset_dir)
+    xt, xa, ym, yf, groups, stiffness = episode_table(dataset_dir)
     result = {"episodes": len(ym), "objects": len(np.unique(groups))}
     for name, y in (("mass", ym), ("friction", yf)):
         result[f"{name}_tactile"] = heldout_accuracy(xt, y, groups, folds)
         result[f"{name}_appearance"] = heldout_accuracy(xa, y, groups, folds)
         result[f"{name}_majority"] = float(np.bincount(y).max() / len(y))
+    for name, X in (("tactile", xt), ("appearance", xa), ("constant", None)):
+        result[f"stiffness_{name}"] = heldout_stiffness(X, stiffness, groups, folds)
     return result
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="Held-out-object learnability probe (tactile vs appearance).")
+    parser = argparse.ArgumentParser(
+        description="Held-out-object learnability probe (tactile vs appearance; classes and stiffness)."
+    )
     parser.add_argument("dataset")
     parser.add_argument("--folds", type=int, default=5)
     args = parser.parse_args(argv)
@@ -131,7 +210,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{r['episodes']} episodes of {r['objects']} objects, {args.folds} object-grouped folds")
     print(f"{'label':10s} {'tactile':>8s} {'appearance':>11s} {'majority':>9s}")
     for name in ("mass", "friction"):
-        print(f"{name:10s} {r[name + '_tactile']:8.3f} {r[name + '_appearance']:11.3f} {r[name + '_majority']:9.3f}")
+        print(
+            f"{name:10s} {r[name + '_tactile']:8.3f} {r[name + '_appearance']:11.3f} {r[name + '_majority']:9.3f}"
+        )
+    print(f"\n{'stiffness':10s} {'tactile':>8s} {'appearance':>11s} {'constant':>9s}")
+    for metric, label in (("pearson_r_log", "r (log)"), ("mape", "MAPE %")):
+        vals = [r[f"stiffness_{n}"][metric] for n in ("tactile", "appearance", "constant")]
+        print(f"{label:10s} {vals[0]:8.3f} {vals[1]:11.3f} {vals[2]:9.3f}")
     return 0
 
 

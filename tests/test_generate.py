@@ -107,8 +107,9 @@ def test_resume_rewrites_only_missing_episodes_identically(tiny):
 
 
 def test_learnability_probe_touch_beats_looks(tiny):
+    """Classes: touch beats looks and the majority class; stiffness: touch beats the constant."""
     out, _ = tiny
-    xt, xa, ym, yf, groups = learnability.episode_table(out)
+    xt, xa, ym, yf, groups, stiffness = learnability.episode_table(out)
     assert len(np.unique(groups)) == 23
     for y in (ym, yf):
         majority = np.bincount(y).max() / len(y)
@@ -116,3 +117,9 @@ def test_learnability_probe_touch_beats_looks(tiny):
         looks = np.mean([learnability.heldout_accuracy(xa, y, groups, 5, s) for s in range(10)])
         assert touch > majority
         assert touch > looks
+    by_object = {g: k for g, k in zip(groups, stiffness)}
+    assert len(set(by_object.values())) == len(by_object)  # one label per object, objects differ
+    touch = [learnability.heldout_stiffness(xt, stiffness, groups, 5, s) for s in range(10)]
+    constant = [learnability.heldout_stiffness(None, stiffness, groups, 5, s) for s in range(10)]
+    assert np.mean([t["pearson_r_log"] for t in touch]) > 0.5
+    assert np.mean([t["mape"] for t in touch]) < np.mean([c["mape"] for c in constant])

@@ -1,0 +1,69 @@
+"""The learnability probe's stiffness regression against a closed-form ridge in numpy."""
+
+import numpy as np
+import pytest
+
+from data_pipeline import learnability
+
+
+def _numpy_ridge_probe(X, stiffness, groups, folds, seed, alpha=1.0):
+    """Standardise on the training folds, ridge with an unpenalised intercept, in closed form."""
+    y = np.log(stiffness)
+    objects = np.unique(groups)
+    order = np.random.default_rng(seed).permutation(objects)
+    fold_of = {obj: i % folds for i, obj in enumerate(order)}
+    fold = np.array([fold_of[g] for g in groups])
+    pred = np.zeros_like(y)
+    for k in range(folds):
+        te, tr = fold == k, fold != k
+        if X is None:
+            pred[te] = y[tr].mean()
+            continue
+        mu, sd = X[tr].mean(0), X[tr].std(0)
+        sd[sd == 0] = 1.0
+        z_tr, z_te = (X[tr] - mu) / sd, (X[te] - mu) / sd
+        w = np.linalg.solve(
+            z_tr.T @ z_tr + alpha * np.eye(X.shape[1]), z_tr.T @ (y[tr] - y[tr].mean())
+        )
+        pred[te] = y[tr].mean() + z_te @ w
+    return np.corrcoef(y, pred)[0, 1], 100 * np.mean(np.abs(np.exp(pred) - stiffness) / stiffness)
+
+
+@pytest.fixture
+def table():
+    rng = np.random.default_rng(3)
+    n_objects, episodes_per_object = 20, 4
+    log_k = rng.uniform(np.log(0.3), np.log(60.0), n_objects)
+    groups = np.repeat(np.array([f"obj{i:02d}" for i in range(n_objects)]), episodes_per_object)
+    stiffness = np.exp(np.repeat(log_k, episodes_per_object))
+    informative = np.log(stiffness)[:, None] * np.array([[1.0, -0.5]]) + rng.normal(
+        0, 0.4, (len(groups), 2)
+    )
+    X = np.concatenate([informative, rng.normal(size=(len(groups), 3))], axis=1)
+    return X, stiffness, groups
+
+
+@pytest.mark.parametrize("with_features", [True, False])
+def test_stiffness_probe_matches_closed_form_ridge(table, with_features):
+    X, stiffness, groups = table
+    X = X if with_features else None
+    got = learnability.heldout_stiffness(X, stiffness, groups, folds=5, seed=1)
+    r, mape = _numpy_ridge_probe(X, stiffness, groups, folds=5, seed=1)
+    np.testing.assert_allclose(got["pearson_r_log"], r, rtol=1e-9)
+    np.testing.assert_allclose(got["mape"], mape, rtol=1e-9)
+
+
+def test_informative_features_beat_the_constant(table):
+    X, stiffness, groups = table
+    probe = learnability.heldout_stiffness(X, stiffness, groups, folds=5, seed=0)
+    constant = learnability.heldout_stiffness(None, stiffness, groups, folds=5, seed=0)
+    assert probe["pearson_r_log"] > 0.9
+    assert probe["mape"] < constant["mape"] / 2
+
+
+def test_folds_keep_each_object_whole(table):
+    _, _, groups = table
+    fold = learnability.object_folds(groups, 5, seed=2)
+    for g in np.unique(groups):
+        assert len(np.unique(fold[groups == g])) == 1
+    assert sorted(np.bincount(fold)) == [16] * 5
