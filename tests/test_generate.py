@@ -117,8 +117,8 @@ def test_learnability_probe_touch_beats_looks(tiny):
         looks = np.mean([learnability.heldout_accuracy(xa, y, groups, 5, s) for s in range(10)])
         assert touch > majority
         assert touch > looks
-    by_object = {g: k for g, k in zip(groups, stiffness)}
-    assert len(set(by_object.values())) == len(by_object)  # one label per object, objects differ
+    for g in np.unique(groups):  # stiffness is an object's label: its episodes share it
+        assert len(np.unique(stiffness[groups == g])) == 1, g
     touch = [learnability.heldout_stiffness(xt, stiffness, groups, 5, s) for s in range(10)]
     constant = [learnability.heldout_stiffness(None, stiffness, groups, 5, s) for s in range(10)]
     assert np.mean([t["pearson_r_log"] for t in touch]) > 0.5

@@ -7,12 +7,13 @@ from data_pipeline import learnability
 
 
 def _numpy_ridge_probe(X, stiffness, groups, folds, seed, alpha=1.0):
-    """Standardise on the training folds, ridge with an unpenalised intercept, in closed form."""
+    """Standardise on the training folds, ridge with an unpenalised intercept, in closed form.
+
+    The folds are the probe's own (`object_folds`, tested on its own below): this checks the
+    regression and the scores, not the fold assignment.
+    """
     y = np.log(stiffness)
-    objects = np.unique(groups)
-    order = np.random.default_rng(seed).permutation(objects)
-    fold_of = {obj: i % folds for i, obj in enumerate(order)}
-    fold = np.array([fold_of[g] for g in groups])
+    fold = learnability.object_folds(groups, folds, seed)
     pred = np.zeros_like(y)
     for k in range(folds):
         te, tr = fold == k, fold != k
