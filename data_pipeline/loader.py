@@ -78,7 +78,7 @@ def load_dataset(
     flow_config: FlowConfig = DEFAULT_FLOW,
     build_flow: bool = True,
     processes: int | None = None,
-    read_processes: int = 0,
+    read_processes: int | None = None,
     checksums: bool = True,
     held_out: bool = True,
     progress: bool = True,
@@ -93,8 +93,10 @@ def load_dataset(
       flow_config: Farneback parameters (part of the cache key). build_flow: compute missing flow
         (else a missing cache file is an error). processes: flow worker processes.
       read_processes: worker processes that read and check the episode files (`validate_dataset`'s
-        `processes`); 0, the default, reads here, since from a worker every episode's arrays
-        travel back through a pipe (benchmarks/dataset_read.py compares the two).
+        `processes`; 0 reads here). The default, `workers.default_processes()`, reads here below
+        6 cores, where the workers' start-up and the pipe that brings every episode's arrays back
+        cost more than they save, and in up to 8 workers above (on 16 cores the paper dataset
+        loaded in 15 s with 8 workers against 38 s here; BENCHMARKS.md).
       checksums, held_out: passed to `validate_dataset`. device: target of `jax.device_put`.
     Raises:
       DatasetError with every problem of an invalid dataset, a missing ontology.json or flow.

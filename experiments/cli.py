@@ -73,6 +73,7 @@ class Options:
     out: Path
     resume: bool
     overwrite: bool
+    reuse: tuple[Path, ...]  # run folders whose finished rows of the same settings are reused
     time_budget_s: float | None
     scan_steps: int
     seed_loop: str  # config.SEED_LOOPS; how seeds run, not what they compute
@@ -247,6 +248,15 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
         "--overwrite", action="store_true", help="delete an existing run in --out and start over"
     )
     run.add_argument(
+        "--reuse",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="RUN_DIR",
+        help="a finished run folder (any script; repeatable): each row trained there with the same "
+        "settings, dataset and seeds is copied instead of trained again",
+    )
+    run.add_argument(
         "--time-budget-s",
         type=_positive(float),
         default=None,
@@ -327,6 +337,9 @@ def parse_options(argv: list[str] | None, script: ScriptSpec) -> Options:
             )
     if args.resume and args.overwrite:
         parser.error("--resume and --overwrite exclude each other")
+    for run in args.reuse:
+        if not (run / "config.json").is_file():
+            parser.error(f"--reuse {run}: not a run folder (expected {run / 'config.json'})")
     preset = args.preset or default_preset()
     rows = tuple(r.strip() for r in args.rows.split(",") if r.strip()) if args.rows else None
     env_out = Path("runs") / script.name
@@ -349,6 +362,7 @@ def parse_options(argv: list[str] | None, script: ScriptSpec) -> Options:
         out=args.out or env_out,
         resume=args.resume,
         overwrite=args.overwrite,
+        reuse=tuple(args.reuse),
         time_budget_s=args.time_budget_s,
         scan_steps=args.scan_steps or DEFAULT_SCAN_STEPS[preset],
         seed_loop=args.seed_loop,

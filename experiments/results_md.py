@@ -45,9 +45,7 @@ def _unique_rows(rows: list[dict]) -> list[dict]:
             by_run[key]["names"].append(r["name"])
         else:
             by_run[key] = {**r, "names": [r["name"]]}
-    return [
-        {**r, "source": f"{' = '.join(r['names'])} {r['context']}"} for r in by_run.values()
-    ]
+    return [{**r, "source": f"{' = '.join(r['names'])} {r['context']}"} for r in by_run.values()]
 
 
 def _portable(command: str) -> str:
@@ -131,8 +129,15 @@ def _run_section(run_dir: Path, results: dict, config: dict) -> list[str]:
             f"{ds['text']['encoder']}"
         ),
         f"- Finished {results['finished']}; source {src.get('commit') or 'unknown'}{dirty}",
-        "",
     ]
+    reused = [
+        f"{row['key']} from `{row['reused_from']}`"
+        for row in results["rows"]
+        if row.get("reused_from")
+    ]
+    if reused:  # their training time is that of the run they come from, not in this wall time
+        lines.append(f"- Rows reused from earlier runs (`--reuse`): {', '.join(reused)}")
+    lines.append("")
     return lines
 
 

@@ -154,6 +154,44 @@ def _check_resume(config_path: Path, plans: list[RowPlan]) -> None:
         )
 
 
+# What a reused row brings along besides its row_result.json (not its checkpoints).
+REUSED_ROW_FILES = ("metrics_seed*.json", "predictions_seed*.npz", "training_curves.png")
+
+
+def _row_folders(run: Path) -> list[Path]:
+    """The row folders of a run folder: itself (one-row scripts) and its subfolders (tables)."""
+    return [run, *sorted(d for d in run.iterdir() if d.is_dir())] if run.is_dir() else []
+
+
+def _finished_row(p: RowPlan, options: Options) -> dict | None:
+    """A finished row with p's fingerprint: p's own folder under --resume, else one of the --reuse
+    run folders, whose row files are then copied into p's folder (checkpoints are not)."""
+    own = p.folder / "row_result.json"
+    if options.resume and own.exists():
+        done = read_json(own)
+        if done.get("complete") and done.get("fingerprint") == p.fingerprint:
+            log(f"[{p.variant.key}] already finished: reusing {own}")
+            return done
+    for run in options.reuse:
+        for folder in _row_folders(run):
+            path = folder / "row_result.json"
+            if folder.resolve() == p.folder.resolve() or not path.exists():
+                continue
+            done = read_json(path)
+            if not (done.get("complete") and done.get("fingerprint") == p.fingerprint):
+                continue
+            log(f"[{p.variant.key}] the same row finished in {folder}: reusing it (--reuse)")
+            p.folder.mkdir(parents=True, exist_ok=True)
+            for pattern in REUSED_ROW_FILES:
+                for f in folder.glob(pattern):
+                    shutil.copy2(f, p.folder / f.name)
+            # Named by run (and row) folder, not by path: results files travel between machines.
+            done = {**done, "reused_from": "/".join(folder.parts[len(run.parts) - 1 :])}
+            write_json(own, done)
+            return done
+    return None
+
+
 def run_row(
     p: RowPlan,
     data: PreparedData,
@@ -164,15 +202,12 @@ def run_row(
     timer: PhaseTimer,
 ) -> dict:
     """Train and test one row for all seeds (resuming where a checkpoint exists)."""
-    result_path = p.folder / "row_result.json"
-    if options.resume and result_path.exists():
-        done = read_json(result_path)
-        if done.get("complete") and done.get("fingerprint") == p.fingerprint:
-            log(f"[{p.variant.key}] already finished: reusing {result_path}")
-            # Same fingerprint, same training; the names and the paper's reference row are the
-            # current table's (a finished row may be shared, e.g. Table IV's "ours" and Table II's
-            # held-out row).
-            return {**done, "key": p.variant.key, "label": p.variant.label, "paper": p.paper}
+    done = _finished_row(p, options)
+    if done is not None:
+        # Same fingerprint, same training; the names and the paper's reference row are the
+        # current table's (a finished row may be shared, e.g. Table IV's "ours" and Table II's
+        # held-out row).
+        return {**done, "key": p.variant.key, "label": p.variant.label, "paper": p.paper}
     splits = [data.loaded.split(p.variant.protocol, s, options.ood) for s in seeds]
     plan = plan_epochs(data.host, [s.train for s in splits], p.train, options.scan_steps)
     val_cap = options.val_windows_per_episode

@@ -322,6 +322,48 @@ def test_ablation_scripts_run_their_rows(dataset, tmp_path):
     assert "Ours — paper (Table IV)" in stdout
 
 
+def test_reuse_copies_a_finished_row_of_the_same_settings_instead_of_training(
+    held, dataset, tmp_path
+):
+    # Table IV's "ours" is the held-out run's configuration: taken from the finished run.
+    out = tmp_path / "losses"
+    argv = common(dataset, out, "--rows", "ours", "--reuse", str(held["out"]))
+    code, stdout, err = run(ablation_losses.main, argv)
+    assert code == 0, err[-2000:]
+    assert "reusing it (--reuse)" in err and "seeds x 2 epochs" not in err  # no training
+    assert "Ours — paper (Table IV)" in stdout
+    mine, theirs = (
+        read(out / "results.json")["rows"][0],
+        read(held["out"] / "results.json")["rows"][0],
+    )
+    assert mine["per_seed"] == theirs["per_seed"] and mine["key"] == "ours"
+    for seed in (0, 1):
+        assert read(out / "ours" / f"metrics_seed{seed}.json") == read(
+            held["out"] / f"metrics_seed{seed}.json"
+        )
+    assert read(out / "ours" / "row_result.json")["reused_from"] == held["out"].name
+    assert mine["reused_from"] == held["out"].name
+    assert results_md.main([str(out), "--out", str(tmp_path / "RESULTS.md")]) == 0
+    assert (
+        f"reused from earlier runs (`--reuse`): ours from `{held['out'].name}`"
+        in (tmp_path / "RESULTS.md").read_text()
+    )
+    # Other settings (here one epoch instead of two) are not the same row: nothing is reused.
+    out = tmp_path / "losses-1"
+    argv = common(dataset, out, "--rows", "ours", "--reuse", str(held["out"]), "--epochs", "1")
+    code, _, err = run(ablation_losses.main, argv)
+    assert code == 0, err[-2000:]
+    assert "seeds x 1 epochs" in err and "--reuse" not in err
+    assert "reused_from" not in read(out / "ours" / "row_result.json")
+
+
+def test_reuse_of_a_folder_that_holds_no_run_is_refused(dataset, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        ablation_losses.main(common(dataset, tmp_path / "o", "--reuse", str(tmp_path / "none")))
+    assert exit_info.value.code == 2
+    assert "not a run folder" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_cross_entropy_row_trains_and_evaluates(dataset, tmp_path):
     # A different model (three logits per class task): its own compilation, hence slow.
