@@ -3,7 +3,10 @@
 Traces --steps calls of the same step that `benchmarks/train_step.py` times, reads the trace that
 JAX writes in the Chrome trace-event JSON format, and prints, per device stream, the busy time per step and
 its share of the wall time (the rest is launch gaps and host work), time per kernel class
-(convolution, matmul, XLA fusion, copy, ...) and the top kernels with their HLO op names.
+(convolution, matmul, XLA fusion, copy, ...) and the top kernels, each with the HLO instruction
+that launched it and that instruction's source (the JAX op name, which carries the Flax module
+path, from the compiled program's metadata: what a fusion like `input_reduce_select_fusion_16`
+computes for).
 
     python benchmarks/profile_step.py --preset paper --seeds 1 --dtype bfloat16 --set text_dim=384
     python benchmarks/profile_step.py --preset tiny --steps 3   # CPU: host threads only
@@ -17,6 +20,7 @@ import glob
 import gzip
 import json
 import os
+import re
 import sys
 import tempfile
 import time
@@ -53,8 +57,34 @@ def load_trace(log_dir: str) -> list[dict]:
     return data["traceEvents"] if isinstance(data, dict) else data
 
 
-def summarise(events: list[dict], num_steps: int, wall_s: float, top: int) -> dict:
-    """Per (process, thread): busy time per step, by kernel class and by kernel (top N)."""
+_INSTRUCTION = re.compile(r'^\s*(?:ROOT\s+)?%([\w.\-]+) = .*metadata=\{[^}]*op_name="([^"]+)"')
+
+
+def instruction_sources(hlo_text: str) -> dict[str, str]:
+    """HLO instruction name -> its JAX op name, from a compiled module's text (`as_text()`).
+
+    Both spellings of a name are keys: the HLO text's (`fusion.16`, `cudnn-conv.98`) and the
+    profiler's kernel names, which write `_` for `.` (`input_reduce_select_fusion_16`). The op
+    name loses its `jit(...)/` prefix, which is the same for every instruction.
+    """
+    sources = {}
+    for line in hlo_text.splitlines():
+        m = _INSTRUCTION.match(line)
+        if m:
+            name, op = m.group(1), m.group(2).split("/", 1)[-1]
+            sources.setdefault(name, op)
+            sources.setdefault(name.replace(".", "_"), op)
+    return sources
+
+
+def summarise(
+    events: list[dict], num_steps: int, wall_s: float, top: int, sources: dict | None = None
+) -> dict:
+    """Per (process, thread): busy time per step, by kernel class and by kernel (top N).
+
+    sources: `instruction_sources` of the traced program; a kernel is looked up by its own name,
+    then by the HLO instruction the trace names for it."""
+    sources = sources or {}
     procs, threads = {}, {}
     for e in events:
         if e.get("ph") != "M":
@@ -93,6 +123,7 @@ def summarise(events: list[dict], num_steps: int, wall_s: float, top: int) -> di
                         "name": name[:110],
                         "ms_per_step": us / 1e3 / num_steps,
                         "hlo": hlo_of.get(name, ""),
+                        "source": sources.get(name) or sources.get(hlo_of.get(name, ""), ""),
                     }
                     for name, us in ranked
                 ],
@@ -123,6 +154,11 @@ def main(argv=None) -> int:
     step, states, batch = setup(
         args.preset, args.seeds, args.dtype, args.batch, parse_overrides(args.set), args.seed_loop
     )
+    # The compiled program itself (calling the jitted `step` would compile it a second time),
+    # whose text maps the trace's kernels back to the model's code.
+    compiled = step.lower(states, batch).compile()
+    step = compiled
+    sources = instruction_sources(compiled.as_text())
     for _ in range(args.warmup):
         states, metrics = step(states, batch)
     jax.block_until_ready((states, metrics))
@@ -133,7 +169,7 @@ def main(argv=None) -> int:
             states, metrics = step(states, batch)
         jax.block_until_ready((states, metrics))
         wall = time.perf_counter() - t0
-    summary = summarise(load_trace(log_dir), args.steps, wall, args.top)
+    summary = summarise(load_trace(log_dir), args.steps, wall, args.top, sources)
     summary.update(device=f"{device.platform} {device.device_kind}", config=vars(args))
     print(f"wall {summary['wall_ms_per_step']:.2f} ms/step over {args.steps} traced steps")
     for t in summary["threads"][: args.threads]:
@@ -144,6 +180,8 @@ def main(argv=None) -> int:
         print("  " + ", ".join(f"{k} {v:.2f}" for k, v in t["classes_ms_per_step"].items()))
         for k in t["top"]:
             print(f"  {k['ms_per_step']:8.3f} ms  {k['name']:<110} {k['hlo']}")
+            if k["source"]:
+                print(f"{'':14}<- {k['source'][-160:]}")
     if args.json:
         with open(args.json + ".tmp", "w") as f:
             json.dump(summary, f, indent=1)
