@@ -18,6 +18,13 @@ Stiffness gets the same two feature sets in a ridge regression of log stiffness 
 which the model's stiffness head is trained), scored on held-out objects by the Pearson r of the
 log values and by MAPE in N/mm, beside the constant prediction (the training folds' mean) that
 any regressor must beat.
+
+`--windows` probes what the model is given instead of whole episodes: one row per window (every
+window end t of every episode, as the evaluation takes them), its tactile features computed from
+the window's 15 sampled maps only (`vitacphys_jax.windows.sampled_frames`: the windows near
+contact repeat the contact frame). Every episode has the same number of windows, so the scores
+are episode-balanced as the paper's are. The gap between the two probes is the information a
+window lacks against its whole episode.
 """
 
 from __future__ import annotations
@@ -91,11 +98,21 @@ def appearance_features(rows: list[dict]) -> dict[str, np.ndarray]:
     return out
 
 
-def episode_table(dataset_dir: str | Path):
-    """Features and labels of every episode.
+def window_frames(length: int, contact: int) -> np.ndarray:
+    """`(length - contact, 15)` sampled frame indices of every window of an episode, t = c..T-1."""
+    from vitacphys_jax.windows import sampled_frames
+
+    t = np.arange(contact, length, dtype=np.int32)
+    return np.asarray(sampled_frames(np.full_like(t, contact), t))
+
+
+def episode_table(dataset_dir: str | Path, windows: bool = False):
+    """Features and labels of every episode (windows=True: of every window of every episode).
 
     Returns (X_tactile, X_appearance, y_mass, y_friction, groups, stiffness): feature matrices
-    `(E, F)`, class labels `(E,)` int, object ids `(E,)` and stiffness labels `(E,)` in N/mm.
+    `(E, F)`, class labels `(E,)` int, object ids `(E,)` and stiffness labels `(E,)` in N/mm;
+    with windows=True, E counts windows and a window's tactile features come from its 15
+    sampled maps only.
     """
     dataset_dir = Path(dataset_dir)
     rows = read_objects_table(dataset_dir)
@@ -108,14 +125,18 @@ def episode_table(dataset_dir: str | Path):
         attrs = ep["attrs"]
         obj = by_id[attrs["object_id"]]
         protocol = float(attrs["protocol"] == "shaking")
-        xt.append(
-            np.concatenate([tactile_features(ep["tactile"], attrs["contact_index"]), [protocol]])
-        )
-        xa.append(np.concatenate([looks[obj["object_id"]], [protocol]]))
-        ym.append(int(ontology.mass_class(obj["mass_g_mean"])))
-        yf.append(int(ontology.friction_class(obj["friction_mean"])))
-        groups.append(obj["object_id"])
-        stiffness.append(float(obj["stiffness_n_per_mm_mean"]))
+        tactile, contact = ep["tactile"], int(attrs["contact_index"])
+        if windows:
+            rows_t = [tactile_features(tactile[f], 0) for f in window_frames(len(tactile), contact)]
+        else:
+            rows_t = [tactile_features(tactile, contact)]
+        for features in rows_t:
+            xt.append(np.concatenate([features, [protocol]]))
+            xa.append(np.concatenate([looks[obj["object_id"]], [protocol]]))
+            ym.append(int(ontology.mass_class(obj["mass_g_mean"])))
+            yf.append(int(ontology.friction_class(obj["friction_mean"])))
+            groups.append(obj["object_id"])
+            stiffness.append(float(obj["stiffness_n_per_mm_mean"]))
     return (
         np.array(xt),
         np.array(xa),
@@ -187,9 +208,9 @@ def heldout_stiffness(
     return {"pearson_r_log": r, "mape": mape}
 
 
-def probe(dataset_dir: str | Path, folds: int = 5) -> dict:
-    xt, xa, ym, yf, groups, stiffness = episode_table(dataset_dir)
-    result = {"episodes": len(ym), "objects": len(np.unique(groups))}
+def probe(dataset_dir: str | Path, folds: int = 5, windows: bool = False) -> dict:
+    xt, xa, ym, yf, groups, stiffness = episode_table(dataset_dir, windows)
+    result = {"rows": len(ym), "objects": len(np.unique(groups))}
     for name, y in (("mass", ym), ("friction", yf)):
         result[f"{name}_tactile"] = heldout_accuracy(xt, y, groups, folds)
         result[f"{name}_appearance"] = heldout_accuracy(xa, y, groups, folds)
@@ -205,9 +226,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("dataset")
     parser.add_argument("--folds", type=int, default=5)
+    parser.add_argument(
+        "--windows", action="store_true", help="one row per window, from its 15 sampled maps"
+    )
     args = parser.parse_args(argv)
-    r = probe(args.dataset, args.folds)
-    print(f"{r['episodes']} episodes of {r['objects']} objects, {args.folds} object-grouped folds")
+    r = probe(args.dataset, args.folds, args.windows)
+    unit = "windows" if args.windows else "episodes"
+    print(f"{r['rows']} {unit} of {r['objects']} objects, {args.folds} object-grouped folds")
     print(f"{'label':10s} {'tactile':>8s} {'appearance':>11s} {'majority':>9s}")
     for name in ("mass", "friction"):
         print(

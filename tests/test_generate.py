@@ -123,3 +123,25 @@ def test_learnability_probe_touch_beats_looks(tiny):
     constant = [learnability.heldout_stiffness(None, stiffness, groups, 5, s) for s in range(10)]
     assert np.mean([t["pearson_r_log"] for t in touch]) > 0.5
     assert np.mean([t["mape"] for t in touch]) < np.mean([c["mape"] for c in constant])
+
+
+def test_window_probe_has_a_row_per_window_from_its_sampled_maps_only(tiny):
+    out, _ = tiny
+    xt_e, _, ym_e, _, groups_e, _ = learnability.episode_table(out)
+    xt, xa, ym, yf, groups, stiffness = learnability.episode_table(out, windows=True)
+    ids = list_episode_ids(out)
+    episodes = [read_episode(episode_path(out, e), fields=("tactile",)) for e in ids]
+    per_episode = [len(ep["tactile"]) - int(ep["attrs"]["contact_index"]) for ep in episodes]
+    assert len(ym) == sum(per_episode) and xt.shape[1] == xt_e.shape[1]
+    np.testing.assert_array_equal(ym, np.repeat(ym_e, per_episode))
+    np.testing.assert_array_equal(groups, np.repeat(groups_e, per_episode))
+    ends = np.cumsum(per_episode)
+    for e, ep in enumerate(episodes[:3]):
+        tactile, c = ep["tactile"], int(ep["attrs"]["contact_index"])
+        T, protocol = len(tactile), xt_e[e, -1]
+        # The paper's window: 15 of the last 30 frames, every second one, padded with frame c.
+        last = [max(T - 1 - 28 + 2 * j, c) for j in range(15)]
+        first = [c] * 15  # the window ending at contact repeats the contact frame
+        for row, frames in ((ends[e] - 1, last), (ends[e] - per_episode[e], first)):
+            expected = learnability.tactile_features(tactile[frames], 0)
+            np.testing.assert_allclose(xt[row], np.concatenate([expected, [protocol]]))
