@@ -22,9 +22,10 @@ any regressor must beat.
 `--windows` probes what the model is given instead of whole episodes: one row per window (every
 window end t of every episode, as the evaluation takes them), its tactile features computed from
 the window's 15 sampled maps only (`vitacphys_jax.windows.sampled_frames`: the windows near
-contact repeat the contact frame). Every episode has the same number of windows, so the scores
-are episode-balanced as the paper's are. The gap between the two probes is the information a
-window lacks against its whole episode.
+contact repeat the contact frame). The scores weigh every window alike, which is episode-balanced
+as the paper's are when all episodes have the same length after contact (true of the simulated
+lab's datasets). The gap between the two probes is the information a window lacks against its
+whole episode.
 """
 
 from __future__ import annotations
