@@ -26,6 +26,12 @@ contact repeat the contact frame). The scores weigh every window alike, which is
 as the paper's are when all episodes have the same length after contact (true of the simulated
 lab's datasets). The gap between the two probes is the information a window lacks against its
 whole episode.
+
+`--split held_out_object --seeds 0,1,2` scores the probes on the experiments' own splits
+instead of the folds (`data_pipeline.splits.make_split`, OOD-pair objects excluded): fitted on
+each seed's training objects, scored on its test objects with the model table's metrics
+(`vitacphys_jax.metrics`: accuracy, and Pearson r and MAPE of stiffness in N/mm), mean and std
+over seeds, so that a probe's row sits beside the model's row of the same protocol.
 """
 
 from __future__ import annotations
@@ -209,6 +215,88 @@ def heldout_stiffness(
     return {"pearson_r_log": r, "mape": mape}
 
 
+OBJECT_PROTOCOLS = ("held_out_object", "one_shot")  # splits whose test sets are whole objects
+
+
+def _classifier():
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    return make_pipeline(StandardScaler(), LogisticRegression(C=0.5, max_iter=2000))
+
+
+def _regressor():
+    from sklearn.linear_model import Ridge
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    return make_pipeline(StandardScaler(), Ridge(alpha=1.0))
+
+
+def split_scores(
+    X: np.ndarray | None,
+    ym: np.ndarray,
+    yf: np.ndarray,
+    stiffness: np.ndarray,
+    train: np.ndarray,
+    test: np.ndarray,
+) -> dict[str, float]:
+    """One split's scores of one feature set `X` `(E, F)` (None: the majority class and the
+    constant mean log stiffness of the training rows); train, test: row indices."""
+    from vitacphys_jax import metrics
+
+    out = {}
+    for name, y in (("mass_acc", ym), ("friction_acc", yf)):
+        if X is None:
+            pred = np.full(test.size, np.bincount(y[train]).argmax())
+        else:
+            pred = _classifier().fit(X[train], y[train]).predict(X[test])
+        out[name] = metrics.accuracy(y[test], pred)
+    log_k = np.log(stiffness)
+    if X is None:
+        log_pred = np.full(test.size, log_k[train].mean())
+    else:
+        log_pred = _regressor().fit(X[train], log_k[train]).predict(X[test])
+    out["stiffness_pearson_r"] = metrics.pearson_r(stiffness[test], np.exp(log_pred))
+    out["stiffness_mape"] = metrics.mape(stiffness[test], np.exp(log_pred))
+    return out
+
+
+def split_probe(
+    dataset_dir: str | Path,
+    protocol: str = "held_out_object",
+    seeds: tuple[int, ...] = (0, 1, 2),
+    windows: bool = True,
+) -> dict:
+    """The probes on the experiments' splits: {feature set: {metric: (mean, std over seeds)}}.
+
+    Feature sets "tactile", "appearance" and "baseline" (majority class, constant stiffness).
+    Rows are assigned by object, so only object-level protocols (OBJECT_PROTOCOLS) apply.
+    """
+    from data_pipeline.splits import make_split
+
+    if protocol not in OBJECT_PROTOCOLS:
+        raise ValueError(
+            f"protocol={protocol!r}: the probe splits by object, use {OBJECT_PROTOCOLS}"
+        )
+    xt, xa, ym, yf, groups, stiffness = episode_table(dataset_dir, windows)
+    objects = read_objects_table(dataset_dir)
+    per_seed: dict[str, list[dict]] = {"tactile": [], "appearance": [], "baseline": []}
+    for seed in seeds:
+        # Rows in place of episodes: an object-level split selects every row of its objects.
+        split = make_split(protocol, objects, groups, seed)
+        for name, X in (("tactile", xt), ("appearance", xa), ("baseline", None)):
+            per_seed[name].append(split_scores(X, ym, yf, stiffness, split.train, split.test))
+    return {
+        name: {
+            m: (float(np.mean([r[m] for r in rows])), float(np.std([r[m] for r in rows], ddof=1)))
+            for m in rows[0]
+        }
+        for name, rows in per_seed.items()
+    }
+
+
 def probe(dataset_dir: str | Path, folds: int = 5, windows: bool = False) -> dict:
     xt, xa, ym, yf, groups, stiffness = episode_table(dataset_dir, windows)
     result = {"rows": len(ym), "objects": len(np.unique(groups))}
@@ -230,7 +318,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--windows", action="store_true", help="one row per window, from its 15 sampled maps"
     )
+    parser.add_argument(
+        "--split",
+        choices=OBJECT_PROTOCOLS,
+        default=None,
+        help="score on this protocol's splits (one per --seeds) instead of object-grouped folds",
+    )
+    parser.add_argument("--seeds", default="0,1,2", help="split seeds for --split")
     args = parser.parse_args(argv)
+    if args.split:
+        seeds = tuple(int(x) for x in args.seeds.split(","))
+        if len(seeds) < 2:
+            parser.error("--split needs at least two --seeds (mean and std over seeds)")
+        r = split_probe(args.dataset, args.split, seeds, args.windows)
+        unit = "windows" if args.windows else "episodes"
+        print(f"{args.split} splits, seeds {list(seeds)}, one row per {unit[:-1]}; mean +- std")
+        cols = ("mass_acc", "friction_acc", "stiffness_pearson_r", "stiffness_mape")
+        print(f"{'features':11s}" + "".join(f"{c:>24s}" for c in cols))
+        for name, m in r.items():
+            cells = (
+                f"{m[c][0]:>15.3f} +- {m[c][1]:<5.3f}" if np.isfinite(m[c][0]) else f"{'-':>24s}"
+                for c in cols
+            )
+            print(f"{name:11s}" + "".join(cells))
+        return 0
     r = probe(args.dataset, args.folds, args.windows)
     unit = "windows" if args.windows else "episodes"
     print(f"{r['rows']} {unit} of {r['objects']} objects, {args.folds} object-grouped folds")

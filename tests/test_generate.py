@@ -145,3 +145,38 @@ def test_window_probe_has_a_row_per_window_from_its_sampled_maps_only(tiny):
         for row, frames in ((ends[e] - 1, last), (ends[e] - per_episode[e], first)):
             expected = learnability.tactile_features(tactile[frames], 0)
             np.testing.assert_allclose(xt[row], np.concatenate([expected, [protocol]]))
+
+
+def test_split_probe_scores_on_the_experiments_test_objects(tiny):
+    """Against sklearn fitted by hand on the rows of the split's own training objects."""
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.metrics import accuracy_score
+
+    from data_pipeline.splits import make_split
+
+    out, _ = tiny
+    xt, _, ym, yf, groups, stiffness = learnability.episode_table(out, windows=True)
+    _, _, _, _, groups_e, _ = learnability.episode_table(out)
+    split = make_split("held_out_object", read_objects_table(out), groups_e, seed=0)
+    train, test = np.isin(groups, split.train_objects), np.isin(groups, split.test_objects)
+    mu, sd = xt[train].mean(0), xt[train].std(0)
+    sd[sd == 0] = 1.0
+    clf = LogisticRegression(C=0.5, max_iter=2000).fit((xt[train] - mu) / sd, ym[train])
+    expected = accuracy_score(ym[test], clf.predict((xt[test] - mu) / sd))
+    rows_split = make_split("held_out_object", read_objects_table(out), groups, seed=0)
+    got = learnability.split_scores(xt, ym, yf, stiffness, rows_split.train, rows_split.test)
+    assert got["mass_acc"] == pytest.approx(expected, abs=1e-9)
+    majority = np.bincount(yf[train]).argmax()
+    base = learnability.split_scores(None, ym, yf, stiffness, rows_split.train, rows_split.test)
+    assert base["friction_acc"] == pytest.approx(np.mean(yf[test] == majority))
+    summary = learnability.split_probe(out, "held_out_object", (0, 1))
+    assert set(summary) == {"tactile", "appearance", "baseline"}
+    per_seed = []
+    for seed in (0, 1):
+        s = make_split("held_out_object", read_objects_table(out), groups, seed)
+        per_seed.append(learnability.split_scores(xt, ym, yf, stiffness, s.train, s.test))
+    mean, std = summary["tactile"]["mass_acc"]
+    assert mean == pytest.approx(np.mean([r["mass_acc"] for r in per_seed]))
+    assert std == pytest.approx(np.std([r["mass_acc"] for r in per_seed], ddof=1))
+    with pytest.raises(ValueError, match="splits by object"):
+        learnability.split_probe(out, "in_distribution", (0, 1))
