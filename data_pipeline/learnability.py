@@ -162,62 +162,6 @@ def object_folds(groups: np.ndarray, folds: int, seed: int) -> np.ndarray:
     return np.array([fold_of[g] for g in groups])
 
 
-def heldout_accuracy(
-    X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5, seed: int = 0
-) -> float:
-    """Mean episode accuracy of a standardised logistic regression over object-grouped folds."""
-    from sklearn.linear_model import LogisticRegression
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
-
-    fold_ids = object_folds(groups, folds, seed)
-    correct = 0
-    for k in range(folds):
-        test = fold_ids == k
-        train = ~test
-        if len(np.unique(y[train])) < 2 or not test.any():
-            continue
-        model = make_pipeline(StandardScaler(), LogisticRegression(C=0.5, max_iter=2000))
-        model.fit(X[train], y[train])
-        correct += (model.predict(X[test]) == y[test]).sum()
-    return correct / len(y)
-
-
-def heldout_stiffness(
-    X: np.ndarray | None, stiffness: np.ndarray, groups: np.ndarray, folds: int = 5, seed: int = 0
-) -> dict[str, float]:
-    """Held-out-object stiffness regression: ridge on standardised `X` `(E, F)` predicting log stiffness.
-
-    `X=None` predicts each test fold with the training folds' mean log stiffness. Returns the
-    Pearson r between true and predicted log stiffness and the MAPE (percent) in N/mm over all
-    episodes.
-    """
-    from sklearn.linear_model import Ridge
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
-
-    y = np.log(stiffness)
-    fold_ids = object_folds(groups, folds, seed)
-    pred = np.empty_like(y)
-    for k in range(folds):
-        test = fold_ids == k
-        if not test.any():
-            continue
-        train = ~test
-        if X is None:
-            pred[test] = y[train].mean()
-        else:
-            model = make_pipeline(StandardScaler(), Ridge(alpha=1.0))
-            model.fit(X[train], y[train])
-            pred[test] = model.predict(X[test])
-    r = float(np.corrcoef(y, pred)[0, 1]) if np.std(pred) > 0 else 0.0
-    mape = float(100 * np.mean(np.abs(np.exp(pred) - stiffness) / stiffness))
-    return {"pearson_r_log": r, "mape": mape}
-
-
-OBJECT_PROTOCOLS = ("held_out_object", "one_shot")  # splits whose test sets are whole objects
-
-
 def _classifier():
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
@@ -232,6 +176,52 @@ def _regressor():
     from sklearn.preprocessing import StandardScaler
 
     return make_pipeline(StandardScaler(), Ridge(alpha=1.0))
+
+
+def heldout_accuracy(
+    X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5, seed: int = 0
+) -> float:
+    """Mean episode accuracy of a standardised logistic regression over object-grouped folds."""
+    fold_ids = object_folds(groups, folds, seed)
+    correct = 0
+    for k in range(folds):
+        test = fold_ids == k
+        train = ~test
+        if len(np.unique(y[train])) < 2 or not test.any():
+            continue
+        model = _classifier().fit(X[train], y[train])
+        correct += (model.predict(X[test]) == y[test]).sum()
+    return correct / len(y)
+
+
+def heldout_stiffness(
+    X: np.ndarray | None, stiffness: np.ndarray, groups: np.ndarray, folds: int = 5, seed: int = 0
+) -> dict[str, float]:
+    """Held-out-object stiffness regression: ridge on standardised `X` `(E, F)` predicting log stiffness.
+
+    `X=None` predicts each test fold with the training folds' mean log stiffness. Returns the
+    Pearson r between true and predicted log stiffness and the MAPE (percent) in N/mm over all
+    episodes.
+    """
+    y = np.log(stiffness)
+    fold_ids = object_folds(groups, folds, seed)
+    pred = np.empty_like(y)
+    for k in range(folds):
+        test = fold_ids == k
+        if not test.any():
+            continue
+        train = ~test
+        if X is None:
+            pred[test] = y[train].mean()
+        else:
+            model = _regressor().fit(X[train], y[train])
+            pred[test] = model.predict(X[test])
+    r = float(np.corrcoef(y, pred)[0, 1]) if np.std(pred) > 0 else 0.0
+    mape = float(100 * np.mean(np.abs(np.exp(pred) - stiffness) / stiffness))
+    return {"pearson_r_log": r, "mape": mape}
+
+
+OBJECT_PROTOCOLS = ("held_out_object", "one_shot")  # splits whose test sets are whole objects
 
 
 def split_scores(
