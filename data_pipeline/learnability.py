@@ -248,8 +248,9 @@ def split_scores(
         log_pred = np.full(test.size, log_k[train].mean())
     else:
         log_pred = _regressor().fit(X[train], log_k[train]).predict(X[test])
-    out["stiffness_pearson_r"] = metrics.pearson_r(stiffness[test], np.exp(log_pred))
-    out["stiffness_mape"] = metrics.mape(stiffness[test], np.exp(log_pred))
+    pred_k = np.exp(log_pred)
+    out["stiffness_pearson_r"] = metrics.pearson_r(stiffness[test], pred_k)
+    out["stiffness_mape"] = metrics.mape(stiffness[test], pred_k)
     return out
 
 
@@ -265,6 +266,7 @@ def split_probe(
     Rows are assigned by object, so only object-level protocols (OBJECT_PROTOCOLS) apply.
     """
     from data_pipeline.splits import make_split
+    from vitacphys_jax import metrics
 
     if protocol not in OBJECT_PROTOCOLS:
         raise ValueError(
@@ -278,13 +280,7 @@ def split_probe(
         split = make_split(protocol, objects, groups, seed)
         for name, X in (("tactile", xt), ("appearance", xa), ("baseline", None)):
             per_seed[name].append(split_scores(X, ym, yf, stiffness, split.train, split.test))
-    return {
-        name: {
-            m: (float(np.mean([r[m] for r in rows])), float(np.std([r[m] for r in rows], ddof=1)))
-            for m in rows[0]
-        }
-        for name, rows in per_seed.items()
-    }
+    return {name: metrics.aggregate_seeds(rows) for name, rows in per_seed.items()}
 
 
 def probe(dataset_dir: str | Path, folds: int = 5, windows: bool = False) -> dict:
