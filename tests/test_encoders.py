@@ -168,7 +168,13 @@ def test_speed_settings_compute_the_same_encoder():
     sizes = dict(widths=(4, 8), blocks=(1, 1), stream_dim=6, model_dim=5, downscale=5)
     plain = ModalityEncoder(True, True, **sizes)
     fast = ModalityEncoder(
-        True, True, **sizes, rnn_unroll=14, space_to_depth_stem=True, max_pool_by_slices=True
+        True,
+        True,
+        **sizes,
+        rnn_unroll=14,
+        space_to_depth_stem=True,
+        max_pool_by_slices=True,
+        fused_batch_norm=True,
     )
     variables = plain.init(jax.random.key(0), frames, flow, False)
 

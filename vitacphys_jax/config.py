@@ -31,7 +31,7 @@ ABLATIONS = (
 )
 # ModelConfig fields that change how the model computes, not what: same parameters, same sums up
 # to rounding. A checkpoint does not depend on them, so runs resume across a change of them.
-EXECUTION_FIELDS = ("rnn_unroll", "space_to_depth_stem", "max_pool_by_slices")
+EXECUTION_FIELDS = ("rnn_unroll", "space_to_depth_stem", "max_pool_by_slices", "fused_batch_norm")
 HEADS = ("ordinal", "ce")
 COMPUTE_DTYPES = ("float32", "bfloat16")
 TASK_WEIGHTINGS = ("gradnorm", "manual", "dwa")
@@ -101,6 +101,9 @@ class ModelConfig:
         (`encoders.max_pool_3x3_s2`): same values; gradients split at ties instead of going to one
         element, which after the ReLU only happens at zero, where no gradient flows. A GPU speed
         setting (its backward pass avoids a scatter).
+      fused_batch_norm: the ResNets' batch norms with a hand-written backward pass
+        (`batch_norm.BatchNorm`): same parameters and sums up to rounding; a GPU speed setting
+        (two reductions per layer's backward instead of autodiff's several).
     """
 
     resnet_widths: tuple[int, ...] = (64, 128, 256, 512)
@@ -121,6 +124,7 @@ class ModelConfig:
     rnn_unroll: int = 1
     space_to_depth_stem: bool = False
     max_pool_by_slices: bool = False
+    fused_batch_norm: bool = False
 
     def __post_init__(self):
         if not isinstance(self.resnet_widths, tuple) or not self.resnet_widths:

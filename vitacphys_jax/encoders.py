@@ -16,6 +16,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from vitacphys_jax import batch_norm
+
 
 class BasicBlock(nn.Module):
     """ResNet basic block: two 3x3 convolutions with batch norm and an identity (or 1x1) shortcut."""
@@ -23,17 +25,12 @@ class BasicBlock(nn.Module):
     features: int
     strides: int = 1
     dtype: Any = jnp.float32
+    fused_batch_norm: bool = False
 
     @nn.compact
     def __call__(self, x_NxHxWxC: jax.Array, train: bool) -> jax.Array:
         conv = functools.partial(nn.Conv, use_bias=False, dtype=self.dtype)
-        norm = functools.partial(
-            nn.BatchNorm,
-            use_running_average=not train,
-            momentum=0.9,
-            epsilon=1e-5,
-            dtype=self.dtype,
-        )
+        norm = _batch_norm(self.fused_batch_norm, train, self.dtype)
         y = conv(self.features, (3, 3), (self.strides, self.strides), padding=((1, 1), (1, 1)))(
             x_NxHxWxC
         )
@@ -49,6 +46,14 @@ class BasicBlock(nn.Module):
             )
             shortcut = norm(name="shortcut_norm")(shortcut)
         return nn.relu(shortcut + y)
+
+
+def _batch_norm(fused: bool, train: bool, dtype: Any):
+    """The ResNets' batch norm (momentum 0.9, epsilon 1e-5): flax's, or `batch_norm.BatchNorm`."""
+    layer = batch_norm.BatchNorm if fused else nn.BatchNorm
+    return functools.partial(
+        layer, use_running_average=not train, momentum=0.9, epsilon=1e-5, dtype=dtype
+    )
 
 
 def stem_space_to_depth(x_NxHxWxC: jax.Array, kernel_7x7xCxF: jax.Array) -> jax.Array:
@@ -132,17 +137,12 @@ class ResNet(nn.Module):
     dtype: Any = jnp.float32
     space_to_depth_stem: bool = False
     max_pool_by_slices: bool = False
+    fused_batch_norm: bool = False
 
     @nn.compact
     def __call__(self, x_NxHxWxC: jax.Array, train: bool) -> jax.Array:
         x = Stem(self.widths[0], self.space_to_depth_stem, self.dtype, name="stem")(x_NxHxWxC)
-        x = nn.BatchNorm(
-            use_running_average=not train,
-            momentum=0.9,
-            epsilon=1e-5,
-            dtype=self.dtype,
-            name="stem_norm",
-        )(x)
+        x = _batch_norm(self.fused_batch_norm, train, self.dtype)(name="stem_norm")(x)
         if self.max_pool_by_slices:
             x = max_pool_3x3_s2(nn.relu(x))
         else:
@@ -150,9 +150,13 @@ class ResNet(nn.Module):
         for stage, (width, num_blocks) in enumerate(zip(self.widths, self.blocks)):
             for block in range(num_blocks):
                 strides = 2 if stage > 0 and block == 0 else 1
-                x = BasicBlock(width, strides, self.dtype, name=f"stage{stage}_block{block}")(
-                    x, train
-                )
+                x = BasicBlock(
+                    width,
+                    strides,
+                    self.dtype,
+                    self.fused_batch_norm,
+                    name=f"stage{stage}_block{block}",
+                )(x, train)
         return jnp.mean(x.astype(jnp.float32), axis=(1, 2))
 
 
@@ -176,6 +180,7 @@ class Stream(nn.Module):
     dtype: Any = jnp.float32
     space_to_depth_stem: bool = False
     max_pool_by_slices: bool = False
+    fused_batch_norm: bool = False
 
     @nn.compact
     def __call__(self, x_BxTxHxWxC: jax.Array, train: bool) -> jax.Array:
@@ -187,6 +192,7 @@ class Stream(nn.Module):
             self.dtype,
             self.space_to_depth_stem,
             self.max_pool_by_slices,
+            self.fused_batch_norm,
             name="resnet",
         )
         feat_NxC = resnet(x_NxHxWxC, train)
@@ -214,6 +220,7 @@ class ModalityEncoder(nn.Module):
     rnn_unroll: int = 1
     space_to_depth_stem: bool = False
     max_pool_by_slices: bool = False
+    fused_batch_norm: bool = False
 
     @nn.compact
     def __call__(self, frames: jax.Array | None, flow: jax.Array | None, train: bool) -> jax.Array:
@@ -227,6 +234,7 @@ class ModalityEncoder(nn.Module):
             self.dtype,
             self.space_to_depth_stem,
             self.max_pool_by_slices,
+            self.fused_batch_norm,
         )
         parts = []
         if self.use_content:

@@ -128,6 +128,7 @@ class ViTacPhys(nn.Module):
             "rnn_unroll": cfg.rnn_unroll,
             "space_to_depth_stem": cfg.space_to_depth_stem,
             "max_pool_by_slices": cfg.max_pool_by_slices,
+            "fused_batch_norm": cfg.fused_batch_norm,
         }
         if cfg.uses_visual_tactile:
             self.visual = ModalityEncoder(
