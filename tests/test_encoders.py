@@ -175,6 +175,7 @@ def test_speed_settings_compute_the_same_encoder():
         space_to_depth_stem=True,
         max_pool_by_slices=True,
         fused_batch_norm=True,
+        max_pool_block_gradient=True,
     )
     variables = plain.init(jax.random.key(0), frames, flow, False)
 

@@ -31,7 +31,13 @@ ABLATIONS = (
 )
 # ModelConfig fields that change how the model computes, not what: same parameters, same sums up
 # to rounding. A checkpoint does not depend on them, so runs resume across a change of them.
-EXECUTION_FIELDS = ("rnn_unroll", "space_to_depth_stem", "max_pool_by_slices", "fused_batch_norm")
+EXECUTION_FIELDS = (
+    "rnn_unroll",
+    "space_to_depth_stem",
+    "max_pool_by_slices",
+    "fused_batch_norm",
+    "max_pool_block_gradient",
+)
 HEADS = ("ordinal", "ce")
 COMPUTE_DTYPES = ("float32", "bfloat16")
 TASK_WEIGHTINGS = ("gradnorm", "manual", "dwa")
@@ -104,6 +110,10 @@ class ModelConfig:
       fused_batch_norm: the ResNets' batch norms with a hand-written backward pass
         (`batch_norm.BatchNorm`): same parameters and sums up to rounding; a GPU speed setting
         (two reductions per layer's backward instead of autodiff's several).
+      max_pool_block_gradient: each ResNet's max pool as `pooling.max_pool_3x3_s2` (a
+        hand-written backward pass on the 2x2 block view; ties share the gradient evenly), with
+        the ReLU after the pool instead of before (the same values). Takes precedence over
+        max_pool_by_slices. A GPU speed setting.
     """
 
     resnet_widths: tuple[int, ...] = (64, 128, 256, 512)
@@ -125,6 +135,7 @@ class ModelConfig:
     space_to_depth_stem: bool = False
     max_pool_by_slices: bool = False
     fused_batch_norm: bool = False
+    max_pool_block_gradient: bool = False
 
     def __post_init__(self):
         if not isinstance(self.resnet_widths, tuple) or not self.resnet_widths:

@@ -16,7 +16,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from vitacphys_jax import batch_norm
+from vitacphys_jax import batch_norm, pooling
 
 
 class BasicBlock(nn.Module):
@@ -138,12 +138,16 @@ class ResNet(nn.Module):
     space_to_depth_stem: bool = False
     max_pool_by_slices: bool = False
     fused_batch_norm: bool = False
+    max_pool_block_gradient: bool = False
 
     @nn.compact
     def __call__(self, x_NxHxWxC: jax.Array, train: bool) -> jax.Array:
         x = Stem(self.widths[0], self.space_to_depth_stem, self.dtype, name="stem")(x_NxHxWxC)
         x = _batch_norm(self.fused_batch_norm, train, self.dtype)(name="stem_norm")(x)
-        if self.max_pool_by_slices:
+        if self.max_pool_block_gradient:
+            # The ReLU commutes with the max: on the pooled map it is a quarter of the work.
+            x = nn.relu(pooling.max_pool_3x3_s2(x))
+        elif self.max_pool_by_slices:
             x = max_pool_3x3_s2(nn.relu(x))
         else:
             x = nn.max_pool(nn.relu(x), (3, 3), (2, 2), padding=((1, 1), (1, 1)))
@@ -181,6 +185,7 @@ class Stream(nn.Module):
     space_to_depth_stem: bool = False
     max_pool_by_slices: bool = False
     fused_batch_norm: bool = False
+    max_pool_block_gradient: bool = False
 
     @nn.compact
     def __call__(self, x_BxTxHxWxC: jax.Array, train: bool) -> jax.Array:
@@ -193,6 +198,7 @@ class Stream(nn.Module):
             self.space_to_depth_stem,
             self.max_pool_by_slices,
             self.fused_batch_norm,
+            self.max_pool_block_gradient,
             name="resnet",
         )
         feat_NxC = resnet(x_NxHxWxC, train)
@@ -221,6 +227,7 @@ class ModalityEncoder(nn.Module):
     space_to_depth_stem: bool = False
     max_pool_by_slices: bool = False
     fused_batch_norm: bool = False
+    max_pool_block_gradient: bool = False
 
     @nn.compact
     def __call__(self, frames: jax.Array | None, flow: jax.Array | None, train: bool) -> jax.Array:
@@ -235,6 +242,7 @@ class ModalityEncoder(nn.Module):
             self.space_to_depth_stem,
             self.max_pool_by_slices,
             self.fused_batch_norm,
+            self.max_pool_block_gradient,
         )
         parts = []
         if self.use_content:

@@ -129,6 +129,7 @@ class ViTacPhys(nn.Module):
             "space_to_depth_stem": cfg.space_to_depth_stem,
             "max_pool_by_slices": cfg.max_pool_by_slices,
             "fused_batch_norm": cfg.fused_batch_norm,
+            "max_pool_block_gradient": cfg.max_pool_block_gradient,
         }
         if cfg.uses_visual_tactile:
             self.visual = ModalityEncoder(
