@@ -178,7 +178,12 @@ def train_seeds(
     t_init = time.monotonic()
     keys = jax.vmap(jax.random.key)(jnp.asarray(list(seeds), jnp.uint32))
     states = train.init_train_states(
-        model_cfg, train_cfg, keys, seed_normalizers(host, splits), spe
+        model_cfg,
+        train_cfg,
+        keys,
+        seed_normalizers(host, splits),
+        spe,
+        init_device=train.preferred_init_device(),
     )
     manager = checkpoint.checkpoint_manager(checkpoint_dir, max_to_keep=2, async_save=True)
     history: list[dict] = []

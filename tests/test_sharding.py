@@ -3,7 +3,9 @@
 XLA fixes the host device count at start-up, so the 4-device run happens in a subprocess (this
 file, run as a script). It trains S = 3 seeds four times: on the "seed" mesh (3 of the 4 devices:
 the largest count dividing S), on one device, and on one device with the seed loop unrolled and
-serial (one single-seed program called per seed); the test compares them. The model is the tiny preset without visual-tactile streams (sharding acts on
+serial (one single-seed program called per seed); the test compares them. The sharded run is
+initialised on the fourth device and moved onto the mesh (`init_device`, as a GPU run does from
+the CPU). The model is the tiny preset without visual-tactile streams (sharding acts on
 the seed axis of every leaf alike, and this keeps the compiles cheap), with the cross-entropy head
 and DWA weighting, so that those paths train somewhere in the tests too.
 """
@@ -33,12 +35,14 @@ def gather(dataset, episode_B, t_B):
     return dict(jax.tree.map(lambda x: x[episode_B], dataset), t=t_B)
 
 
-def _train(devices, seed_loop):
+def _train(devices, seed_loop, init_device=None):
     dataset = random_batch(3, MODEL, POOL)
     keys = jax.random.split(jax.random.key(0), S)
     norms = StiffnessNormalizer(jnp.array([0.0, 0.3, -0.2]), jnp.array([1.0, 0.8, 1.2]))
     episodes = jnp.asarray(np.random.default_rng(0).integers(0, POOL, (K, S, B)), jnp.int32)
-    states = train.init_train_states(MODEL, TRAIN, keys, norms, 1, devices=devices)
+    states = train.init_train_states(
+        MODEL, TRAIN, keys, norms, 1, devices=devices, init_device=init_device
+    )
     step = train.make_train_step(
         MODEL,
         TRAIN,
@@ -66,7 +70,8 @@ def main(out_path):
         with pytest.raises(ValueError, match="one device"):
             train.resolve_seed_loop(one_device_only, seed_mesh(S))
     with jax.numpy_rank_promotion("raise"):
-        n_sharded, loss_sharded, params_sharded = _train(None, "auto")  # vmap across devices
+        # vmap across devices; initialised on the device outside the mesh, then moved onto it
+        n_sharded, loss_sharded, params_sharded = _train(None, "auto", jax.devices()[3])
         n_single, loss_single, params_single = _train(jax.devices()[:1], "vmap")
         n_unrolled, loss_unrolled, params_unrolled = _train(jax.devices()[:1], "unroll")
         n_serial, loss_serial, params_serial = _train(jax.devices()[:1], "serial")
@@ -115,6 +120,10 @@ def test_seed_sharding_over_four_devices_equals_one_device(tmp_path):
     # the seeds differ, and DWA moved the weights of every seed
     assert not np.allclose(got["loss_single"][:, 0], got["loss_single"][:, 1])
     assert not np.allclose(got["single/dwa_weights"], 1.0)
+
+
+def test_initialisation_stays_on_the_default_device_of_a_cpu_backend():
+    assert jax.default_backend() == "cpu" and train.preferred_init_device() is None
 
 
 def test_one_device_gives_a_mesh_of_one():

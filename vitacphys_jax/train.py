@@ -139,16 +139,20 @@ def init_train_states(
     normalizers: StiffnessNormalizer,
     steps_per_epoch: int | None = None,
     devices: list[jax.Device] | None = None,
+    init_device: jax.Device | None = None,
 ) -> TrainState:
     """Initial states of S seeds: keys (S,) typed keys, normalisers with (S,) fields.
 
     Seed i's state is exactly `init_train_state(..., keys[i], normalizer i)`: one compiled
     single-seed initialisation runs S times (initialisation is cheap to run but expensive to
     compile, mostly for the random initialisers), then the states are stacked and sharded over
-    the "seed" mesh of `devices` (default: all) when there are several.
+    the "seed" mesh of `devices` (default: all) when there are several. `init_device` is where
+    the initialisation runs (default: the default device); see `preferred_init_device`.
     """
     num_seeds = keys.shape[0]
     init = _jitted_init(model_cfg, train_cfg, steps_per_epoch)
+    if init_device is not None:
+        keys, normalizers = jax.device_put((keys, normalizers), init_device)
     # The non-partitionable threefry draws from the same distributions and compiles about twice
     # as fast on CPU (the random initialisers dominate the compile); each seed's initialisation
     # runs on one device, so partitionable bits would buy nothing here.
@@ -159,6 +163,21 @@ def init_train_states(
         ]
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
     return put_seeds(stacked, seed_mesh(num_seeds, devices))
+
+
+def preferred_init_device() -> jax.Device | None:
+    """The CPU when the default backend is an accelerator (and a CPU backend exists), else None.
+
+    XLA compiles the paper preset's initialisers faster for the host than for a GPU (S = 3 on
+    one H100 host with 16 cores: 20.8 s on the CPU, transfer included, against 49.4 s on the
+    GPU; BENCHMARKS.md), and running them is cheap either way.
+    """
+    if jax.default_backend() == "cpu":
+        return None
+    try:
+        return jax.devices("cpu")[0]
+    except RuntimeError:
+        return None
 
 
 def build_train_step(
