@@ -141,25 +141,6 @@ def test_stem_forms_share_parameters_and_outputs():
     )
 
 
-def test_max_pool_by_slices_matches_flax_values_and_gradients_without_ties():
-    import flax.linen as nn
-
-    from vitacphys_jax.encoders import max_pool_3x3_s2
-
-    rng = np.random.default_rng(4)
-    for shape in [(2, 45, 80, 3), (1, 90, 20, 2), (1, 8, 9, 1)]:
-        x = jnp.asarray(rng.normal(size=shape), jnp.float32)  # continuous values: no ties
-
-        def ref(v):
-            return nn.max_pool(v, (3, 3), (2, 2), padding=((1, 1), (1, 1)))
-
-        np.testing.assert_array_equal(max_pool_3x3_s2(x), ref(x))
-        w = jnp.asarray(rng.normal(size=ref(x).shape), jnp.float32)
-        g_ref = jax.grad(lambda v, w=w: jnp.sum(ref(v) * w))(x)
-        g = jax.grad(lambda v, w=w: jnp.sum(max_pool_3x3_s2(v) * w))(x)
-        np.testing.assert_allclose(g, g_ref, rtol=1e-6, atol=1e-6)
-
-
 def test_speed_settings_compute_the_same_encoder():
     # config.EXECUTION_FIELDS together, in training mode: same outputs, same parameter gradients.
     rng = np.random.default_rng(5)

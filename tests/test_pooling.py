@@ -1,11 +1,12 @@
-"""The block-view max pool against flax's pooling and a numpy loop over windows (with ties)."""
+"""The GPU forms of the max pool against flax's pooling and a numpy loop over windows (ties)."""
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
-from vitacphys_jax import pooling
+from vitacphys_jax import encoders, pooling
 
 
 def _numpy_pool_and_grad(x, g):
@@ -40,22 +41,27 @@ def test_values_and_even_tie_gradient_match_a_numpy_loop():
         np.testing.assert_allclose(vjp(jnp.asarray(g, jnp.float32))[0], dx_np, rtol=1e-5, atol=1e-6)
 
 
-def test_matches_flax_max_pool_and_its_gradient_without_ties_at_the_stem_sizes():
+# Both GPU forms of the ResNets' ReLU + max pool; the block form puts the ReLU after the pool.
+POOL_FORMS = {
+    "slices": lambda v: encoders.max_pool_3x3_s2(nn.relu(v)),
+    "blocks": lambda v: nn.relu(pooling.max_pool_3x3_s2(v)),
+}
+
+
+@pytest.mark.parametrize("form", sorted(POOL_FORMS))
+def test_pool_forms_match_flax_values_and_gradients_without_ties(form):
     rng = np.random.default_rng(1)
-    for shape in [(2, 45, 80, 3), (1, 90, 20, 2)]:
+    for shape in [(2, 45, 80, 3), (1, 90, 20, 2), (1, 8, 9, 1)]:
         x = jnp.asarray(rng.normal(size=shape), jnp.float32)  # continuous values: no ties
 
         def ref(v):
             return nn.max_pool(nn.relu(v), (3, 3), (2, 2), padding=((1, 1), (1, 1)))
 
-        def new(v):
-            return nn.relu(pooling.max_pool_3x3_s2(v))  # the ReLU after the pool, as ResNet does
-
-        np.testing.assert_array_equal(new(x), ref(x))
+        np.testing.assert_array_equal(POOL_FORMS[form](x), ref(x))
         w = jnp.asarray(rng.normal(size=ref(x).shape), jnp.float32)
         g_ref = jax.grad(lambda v, w=w: jnp.sum(ref(v) * w))(x)
-        g_new = jax.grad(lambda v, w=w: jnp.sum(new(v) * w))(x)
-        np.testing.assert_allclose(g_new, g_ref, rtol=1e-6, atol=1e-6)
+        g = jax.grad(lambda v, w=w: jnp.sum(POOL_FORMS[form](v) * w))(x)
+        np.testing.assert_allclose(g, g_ref, rtol=1e-6, atol=1e-6)
 
 
 def test_bfloat16_input_keeps_its_dtype():

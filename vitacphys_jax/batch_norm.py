@@ -11,8 +11,9 @@ x_hat = (x - mean) / sigma and upstream gradient g over M = N*H*W positions,
 
 which needs the two sums in one pass over (g, x) and then one elementwise pass. Automatic
 differentiation of the forward pass reaches the same values through the mean and variance
-separately, and XLA then runs more reductions over the activation; on a GPU these column
-reductions are a third of the paper preset's step time.
+separately, with more reductions over the activation. Measured on one H100 (BENCHMARKS.md), the
+paper preset's step does the same GPU work either way but is 20% slower back to back with this
+layer (as slow as with XLA's CUDA graphs turned off), so the setting is off by default.
 """
 
 from __future__ import annotations

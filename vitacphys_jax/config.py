@@ -108,12 +108,12 @@ class ModelConfig:
         element, which after the ReLU only happens at zero, where no gradient flows. A GPU speed
         setting (its backward pass avoids a scatter).
       fused_batch_norm: the ResNets' batch norms with a hand-written backward pass
-        (`batch_norm.BatchNorm`): same parameters and sums up to rounding; a GPU speed setting
-        (two reductions per layer's backward instead of autodiff's several).
+        (`batch_norm.BatchNorm`): same parameters and sums up to rounding. Meant as a GPU speed
+        setting; on one H100 with JAX 0.11 it is 20% slower back to back, so it stays off.
       max_pool_block_gradient: each ResNet's max pool as `pooling.max_pool_3x3_s2` (a
         hand-written backward pass on the 2x2 block view; ties share the gradient evenly), with
         the ReLU after the pool instead of before (the same values). Takes precedence over
-        max_pool_by_slices. A GPU speed setting.
+        max_pool_by_slices. A GPU speed setting, off until measured on a GPU (BENCHMARKS.md).
     """
 
     resnet_widths: tuple[int, ...] = (64, 128, 256, 512)
