@@ -8,14 +8,15 @@ gradient assembled from the max pool's backward, is the slowest kernel of the tr
 times just that piece, the same way for every form of the pool, in one process: the gradient with
 respect to the stem output and the batch-norm parameters of sum(w * pool(relu(bn(x)))), at the
 stem output sizes of the visual (45 x 80) and tactile (90 x 20) streams, 64 channels, the
-images of one stream at batch 32 (32 x 14 = 448). Forms: `reduce_window` (flax's max_pool),
-`slices` (the maximum of nine strided slices, `encoders.max_pool_3x3_s2`) and `blocks`
-(`pooling.max_pool_3x3_s2`, the ReLU after the pool).
+images of one stream at batch 32 (32 x 14 = 448), for each of `encoders.POOL_FORMS`
+(`encoders.relu_max_pool`: flax's max_pool, the maximum of nine strided slices, and the block
+view's hand-written backward with the ReLU after the pool).
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
 
@@ -23,25 +24,15 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from vitacphys_jax import encoders, pooling
+from vitacphys_jax import encoders
 
 SIZES = {"visual": (45, 80), "tactile": (90, 20)}
-
-
-def _pool_relu(form: str):
-    if form == "reduce_window":
-        return lambda x: nn.max_pool(nn.relu(x), (3, 3), (2, 2), padding=((1, 1), (1, 1)))
-    if form == "slices":
-        return lambda x: encoders.max_pool_3x3_s2(nn.relu(x))
-    if form == "blocks":
-        return lambda x: nn.relu(pooling.max_pool_3x3_s2(x))
-    raise ValueError(f"unknown pool form {form!r}")
 
 
 def time_form(form: str, hw: tuple[int, int], images: int, dtype, steps: int) -> dict:
     """Median waited and back-to-back milliseconds of one jitted forward + backward."""
     bn = nn.BatchNorm(use_running_average=False, momentum=0.9, epsilon=1e-5, dtype=dtype)
-    pool = _pool_relu(form)
+    pool = functools.partial(encoders.relu_max_pool, form=form)
     key_x, key_w = jax.random.split(jax.random.key(0))
     x = jax.random.normal(key_x, (images, *hw, 64), jnp.float32).astype(dtype)
     variables = bn.init(jax.random.key(1), x)
@@ -84,7 +75,7 @@ def main(argv=None):
     ap.add_argument("--images", type=int, default=448, help="stem outputs per call (N)")
     ap.add_argument("--dtype", default="bfloat16", choices=("float32", "bfloat16"))
     ap.add_argument("--steps", type=int, default=30)
-    ap.add_argument("--forms", default="reduce_window,slices,blocks")
+    ap.add_argument("--forms", default=",".join(encoders.POOL_FORMS))
     args = ap.parse_args(argv)
     dtype = jnp.bfloat16 if args.dtype == "bfloat16" else jnp.float32
     dev = jax.devices()[0]

@@ -41,14 +41,7 @@ def test_values_and_even_tie_gradient_match_a_numpy_loop():
         np.testing.assert_allclose(vjp(jnp.asarray(g, jnp.float32))[0], dx_np, rtol=1e-5, atol=1e-6)
 
 
-# Both GPU forms of the ResNets' ReLU + max pool; the block form puts the ReLU after the pool.
-POOL_FORMS = {
-    "slices": lambda v: encoders.max_pool_3x3_s2(nn.relu(v)),
-    "blocks": lambda v: nn.relu(pooling.max_pool_3x3_s2(v)),
-}
-
-
-@pytest.mark.parametrize("form", sorted(POOL_FORMS))
+@pytest.mark.parametrize("form", ["slices", "blocks"])  # the GPU forms of the ResNets' pool
 def test_pool_forms_match_flax_values_and_gradients_without_ties(form):
     rng = np.random.default_rng(1)
     for shape in [(2, 45, 80, 3), (1, 90, 20, 2), (1, 8, 9, 1)]:
@@ -57,10 +50,10 @@ def test_pool_forms_match_flax_values_and_gradients_without_ties(form):
         def ref(v):
             return nn.max_pool(nn.relu(v), (3, 3), (2, 2), padding=((1, 1), (1, 1)))
 
-        np.testing.assert_array_equal(POOL_FORMS[form](x), ref(x))
+        np.testing.assert_array_equal(encoders.relu_max_pool(x, form), ref(x))
         w = jnp.asarray(rng.normal(size=ref(x).shape), jnp.float32)
         g_ref = jax.grad(lambda v, w=w: jnp.sum(ref(v) * w))(x)
-        g = jax.grad(lambda v, w=w: jnp.sum(POOL_FORMS[form](v) * w))(x)
+        g = jax.grad(lambda v, w=w: jnp.sum(encoders.relu_max_pool(v, form) * w))(x)
         np.testing.assert_allclose(g, g_ref, rtol=1e-6, atol=1e-6)
 
 

@@ -58,13 +58,17 @@ def _stat_dtype(x: jax.Array):
     return jnp.promote_types(x.dtype, jnp.float32)
 
 
-def _forward(x, scale_C, bias_C, epsilon, out_dtype):
-    x_f32 = x.astype(_stat_dtype(x))
-    mean, var = _stats(x_f32)
-    inv_sigma = jax.lax.rsqrt(var + epsilon)
+def _normalize(x, mean_C, inv_sigma_C, scale_C, bias_C, out_dtype):
+    """(x - mean) / sigma * scale + bias over the last axis, computed in the statistics' dtype."""
     n = x.ndim
-    y = (x_f32 - _channels(mean, n)) * _channels(inv_sigma * scale_C, n) + _channels(bias_C, n)
-    return y.astype(out_dtype), mean, var, inv_sigma
+    y = (x.astype(_stat_dtype(x)) - _channels(mean_C, n)) * _channels(inv_sigma_C * scale_C, n)
+    return (y + _channels(bias_C, n)).astype(out_dtype)
+
+
+def _forward(x, scale_C, bias_C, epsilon, out_dtype):
+    mean, var = _stats(x.astype(_stat_dtype(x)))
+    inv_sigma = jax.lax.rsqrt(var + epsilon)
+    return _normalize(x, mean, inv_sigma, scale_C, bias_C, out_dtype), mean, var, inv_sigma
 
 
 def _fwd(x, scale_C, bias_C, epsilon, out_dtype):
@@ -116,12 +120,8 @@ class BatchNorm(nn.Module):
         scale = self.param("scale", self.scale_init, (c,), jnp.float32)
         bias = self.param("bias", self.bias_init, (c,), jnp.float32)
         if self.use_running_average:
-            n = x.ndim
             inv_sigma = jax.lax.rsqrt(ra_var.value + self.epsilon)
-            y = (x.astype(jnp.float32) - _channels(ra_mean.value, n)) * _channels(
-                inv_sigma * scale, n
-            ) + _channels(bias, n)
-            return y.astype(self.dtype)
+            return _normalize(x, ra_mean.value, inv_sigma, scale, bias, self.dtype)
         y, mean, var = batch_norm_train(x, scale, bias, self.epsilon, self.dtype)
         if not self.is_initializing():
             ra_mean.value = self.momentum * ra_mean.value + (1 - self.momentum) * mean

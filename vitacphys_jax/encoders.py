@@ -100,6 +100,26 @@ def max_pool_3x3_s2(x_NxHxWxC: jax.Array) -> jax.Array:
     return out
 
 
+POOL_FORMS = ("reduce_window", "slices", "blocks")
+
+
+def relu_max_pool(x_NxHxWxC: jax.Array, form: str) -> jax.Array:
+    """The ResNet's ReLU and 3x3 stride-2 max pool (padding 1) in one of POOL_FORMS.
+
+    "reduce_window": flax's `max_pool`; "slices": `max_pool_3x3_s2` (the `max_pool_by_slices`
+    setting); "blocks": `pooling.max_pool_3x3_s2` (`max_pool_block_gradient`), with the ReLU
+    after the pool, which gives the same values since the ReLU commutes with the max, on a
+    quarter of the elements. (N, H, W, C) -> (N, ceil(H/2), ceil(W/2), C).
+    """
+    if form == "reduce_window":
+        return nn.max_pool(nn.relu(x_NxHxWxC), (3, 3), (2, 2), padding=((1, 1), (1, 1)))
+    if form == "slices":
+        return max_pool_3x3_s2(nn.relu(x_NxHxWxC))
+    if form == "blocks":
+        return nn.relu(pooling.max_pool_3x3_s2(x_NxHxWxC))
+    raise ValueError(f"unknown pool form {form!r}; expected one of {POOL_FORMS}")
+
+
 class Stem(nn.Module):
     """7x7 stride-2 convolution without bias (padding 3), optionally computed by space-to-depth.
 
@@ -145,12 +165,9 @@ class ResNet(nn.Module):
         x = Stem(self.widths[0], self.space_to_depth_stem, self.dtype, name="stem")(x_NxHxWxC)
         x = _batch_norm(self.fused_batch_norm, train, self.dtype)(name="stem_norm")(x)
         if self.max_pool_block_gradient:
-            # The ReLU commutes with the max: on the pooled map it is a quarter of the work.
-            x = nn.relu(pooling.max_pool_3x3_s2(x))
-        elif self.max_pool_by_slices:
-            x = max_pool_3x3_s2(nn.relu(x))
+            x = relu_max_pool(x, "blocks")
         else:
-            x = nn.max_pool(nn.relu(x), (3, 3), (2, 2), padding=((1, 1), (1, 1)))
+            x = relu_max_pool(x, "slices" if self.max_pool_by_slices else "reduce_window")
         for stage, (width, num_blocks) in enumerate(zip(self.widths, self.blocks)):
             for block in range(num_blocks):
                 strides = 2 if stage > 0 and block == 0 else 1
