@@ -113,7 +113,9 @@ class ModelConfig:
       max_pool_block_gradient: each ResNet's max pool as `pooling.max_pool_3x3_s2` (a
         hand-written backward pass on the 2x2 block view; ties share the gradient evenly), with
         the ReLU after the pool instead of before (the same values). Takes precedence over
-        max_pool_by_slices. A GPU speed setting, off until measured on a GPU (BENCHMARKS.md).
+        max_pool_by_slices. A GPU speed setting: on one H100 the paper step ran 14% faster back
+        to back than with max_pool_by_slices (BENCHMARKS.md), so the `paper` preset uses it; on
+        the CPU flax's max pool is faster, so the `cpu` preset does not.
     """
 
     resnet_widths: tuple[int, ...] = (64, 128, 256, 512)
@@ -272,9 +274,11 @@ class TrainConfig:
 MODEL_PRESETS: dict[str, ModelConfig] = {
     # GPU speed settings (same parameters and sums): the GRU unrolled, 11% faster steps on one
     # H200, then the stems by space-to-depth and the max pools by slices, 11% more (BENCHMARKS.md,
-    # "Where the paper-preset step's time goes"). The cpu preset keeps the plain forms, in which
+    # "Where the paper-preset step's time goes"); the max pools' backward on the 2x2 block view
+    # instead of the slices' another 14% on one H100 ("The block-view max pool on one NVIDIA
+    # H100"). The cpu preset keeps the plain forms, in which
     # RESULTS.md's CPU runs were made, so that they reproduce.
-    "paper": ModelConfig(rnn_unroll=14, space_to_depth_stem=True, max_pool_by_slices=True),
+    "paper": ModelConfig(rnn_unroll=14, space_to_depth_stem=True, max_pool_block_gradient=True),
     # Sized by measurement on 2 shared CPU cores (BENCHMARKS.md, "Predictor core"): an eighth of
     # the paper's widths on inputs average-pooled by 5 (visual 18x32, tactile 36x8) keeps every
     # component and trains 3 vmapped seeds at about 20 windows/s even on a loaded machine; with
