@@ -8,7 +8,9 @@ the end (as the training loop runs them: "pipelined"), peak device memory (GPU:
 device.memory_stats(); the CPU backend reports none, so the process's peak resident memory is
 shown instead), FLOPs per window from XLA's cost analysis of the lowered step (lowered for the
 CPU where the backend, as GPU plugins do, has no cost analysis of lowered programs), and the
-achieved fraction of a bf16 peak (--peak-tflops, 990 for an H100 SXM, dense).
+achieved fraction of a bf16 peak (--peak-tflops, 990 for an H100 SXM, dense), and the GB that the
+compiled program's top-level copies write per call (a donated state that is not updated in place
+shows up there).
 
 --scan-steps K times calls of K scanned steps, the form the training loop runs (times per step).
 
@@ -23,6 +25,7 @@ import ast
 import json
 import math
 import os
+import re
 import resource
 import statistics
 import sys
@@ -48,6 +51,26 @@ def _flops(stage) -> float:
     if isinstance(cost, (list, tuple)):  # older JAX: one dict per computation
         cost = cost[0]
     return float(cost.get("flops", float("nan"))) if cost else float("nan")
+
+
+# Bytes per element of the HLO element types a state or batch can have.
+_DTYPE_BYTES = dict(pred=1, s8=1, u8=1, bf16=2, f16=2, s16=2, f32=4, s32=4, u32=4, f64=8, s64=8)
+_COPY = re.compile(r"^\s*(?:ROOT )?%?\S+ = (\w+)\[([\d,]*)\]\S* copy\(", re.M)
+
+
+def _copied_gb(compiled) -> float:
+    """GB written per call by the `copy` instructions of the compiled program's entry computation.
+
+    A donated state leaf that XLA cannot update in place is copied there first, once per call
+    (the unrolled seed loop once copied the whole state so, see `train._unrolled_train_step`);
+    copies inside fusions and loop bodies are not counted.
+    """
+    text = compiled.as_text()
+    entry = text[text.index("ENTRY") :] if "ENTRY" in text else text
+    total = 0
+    for dtype, dims in _COPY.findall(entry):
+        total += math.prod(int(d) for d in dims.split(",") if d) * _DTYPE_BYTES.get(dtype, 4)
+    return total / 1e9
 
 
 def _peak_memory(device) -> tuple[float, str]:
@@ -150,7 +173,7 @@ def bench(
         # (the compile column then includes one step).
         states, metrics = step(states, batch_s)
         jax.block_until_ready((states, metrics))
-        compiled, flops = step, float("nan")
+        compiled, flops, copied = step, float("nan"), float("nan")
     else:
         lowered = step.lower(states, batch_s)
         compiled = lowered.compile()
@@ -159,6 +182,7 @@ def bench(
         # ~119 GFLOP per paper-preset window), and a scan's body would be counted once, not K
         # times.
         flops = _flops(lowered) if k == 1 else float("nan")
+        copied = _copied_gb(compiled)
     compile_s = time.perf_counter() - t0
     if not math.isfinite(flops):  # K > 1, or a backend without a lowered cost analysis
         batch_1 = batch_s if k == 1 else jax.tree.map(lambda x: x[:, 0], batch_s)
@@ -201,6 +225,7 @@ def bench(
         "memory_gib": memory,
         "memory_kind": memory_kind,
         "compile_s": compile_s,
+        "copied_gb": copied,
         "steps": steps,
         "overrides": overrides,
         "seed_loop": train.resolve_seed_loop(seed_loop, seed_mesh(num_seeds)),
@@ -275,7 +300,7 @@ def main(argv=None) -> int:
     header = (
         f"{'preset':<6} {'loop':<6} {'S':>2} {'dtype':<9} {'B':>3} {'step ms':>9} {'windows/s':>10} "
         f"{'pipelined':>9} {'GFLOP/win':>10} {'TFLOP/s':>8} {'of peak':>8} {'memory GiB':>17} "
-        f"{'compile s':>9}"
+        f"{'compile s':>9} {'copied GB':>9}"
     )
     print(header)
     for r in rows:
@@ -284,7 +309,8 @@ def main(argv=None) -> int:
             f"{r['step_ms']:>9.1f} {r['windows_per_s']:>10.1f} "
             f"{r['windows_per_s_pipelined']:>9.1f} {r['gflop_per_window']:>10.3g} "
             f"{r['tflops']:>8.3g} {100 * r['peak_fraction']:>7.3g}% "
-            f"{r['memory_gib']:>6.2f} {r['memory_kind']:>10} {r['compile_s']:>9.1f}"
+            f"{r['memory_gib']:>6.2f} {r['memory_kind']:>10} {r['compile_s']:>9.1f} "
+            f"{r['copied_gb']:>9.3f}"
         )
     if args.json:
         folder = os.path.dirname(os.path.abspath(args.json))

@@ -95,14 +95,17 @@ def runs():
             out["single"].append((state, _host(metrics)))
             if i == 0:
                 out["batch0"] = jax.tree.map(lambda x: x[0, 0], batches)
-        # The serial seed loop: the K scanned steps of each seed by one single-seed program.
-        serial = train.make_train_step(MODEL, TRAIN, num_seeds=S, num_steps=K, seed_loop="serial")
+        # The serial seed loop (the K scanned steps of each seed by one single-seed program) and
+        # the unrolled one (K scanned steps of S gradient phases and one vmapped update).
         batches = jax.tree.map(lambda x: x[episodes], dataset)  # (S, K, B, ...)
         batches["t"] = ts
-        states = train.init_train_states(MODEL, TRAIN, keys, norms)
-        states, metrics = serial(states, batches)
-        out["serial"] = {"state": states, "metrics": _host(metrics)}
-        out["serial_cache_size"] = serial.one_seed._cache_size()
+        for loop in ("serial", "unroll"):
+            step = train.make_train_step(MODEL, TRAIN, num_seeds=S, num_steps=K, seed_loop=loop)
+            states = train.init_train_states(MODEL, TRAIN, keys, norms)
+            states, metrics = step(states, batches)
+            out[loop] = {"state": states, "metrics": _host(metrics)}
+            if loop == "serial":
+                out["serial_cache_size"] = step.one_seed._cache_size()
         return out
 
 
@@ -127,19 +130,21 @@ def test_vmapped_seeds_equal_single_seed_runs(runs):
     np.testing.assert_allclose(vm["weights"].sum(axis=1), 3.0, rtol=1e-5)
 
 
-def test_serial_seed_loop_equals_the_vmapped_step(runs):
-    vm, serial = runs["vmapped"], runs["serial"]
+@pytest.mark.parametrize("loop", ["serial", "unroll"])
+def test_serial_and_unrolled_seed_loops_equal_the_vmapped_step(runs, loop):
+    vm, other = runs["vmapped"], runs[loop]
     tol = {"rtol": 2e-4, "atol": 2e-6}
     for name in ("params", "batch_stats"):
-        got = traverse_util.flatten_dict(_host(getattr(serial["state"], name)))
+        got = traverse_util.flatten_dict(_host(getattr(other["state"], name)))
         for path, value in traverse_util.flatten_dict(vm[name]).items():
             np.testing.assert_allclose(got[path], value, **tol, err_msg=str(path))
-    np.testing.assert_allclose(np.asarray(serial["state"].weighting.weights), vm["weights"], **tol)
+    np.testing.assert_allclose(np.asarray(other["state"].weighting.weights), vm["weights"], **tol)
     for name in ["loss", "grad_norm"] + [f"loss/{t}" for t in TASKS]:
-        assert serial["metrics"][name].shape == (S, K)
-        np.testing.assert_allclose(serial["metrics"][name], vm["metrics"][name], **tol)
-    np.testing.assert_array_equal(np.asarray(serial["state"].step), K)
-    assert runs["serial_cache_size"] == 1  # one program for the S seeds
+        assert other["metrics"][name].shape == (S, K)
+        np.testing.assert_allclose(other["metrics"][name], vm["metrics"][name], **tol)
+    np.testing.assert_array_equal(np.asarray(other["state"].step), K)
+    if loop == "serial":
+        assert runs["serial_cache_size"] == 1  # one program for the S seeds
 
 
 def test_second_call_does_not_recompile(runs):

@@ -180,14 +180,25 @@ def preferred_init_device() -> jax.Device | None:
         return None
 
 
-def build_train_step(
-    model_cfg: ModelConfig, train_cfg: TrainConfig, steps_per_epoch: int | None = None
-) -> Callable[[TrainState, Mapping[str, jax.Array]], tuple[TrainState, dict]]:
-    """Pure single-seed `train_step(state, batch) -> (state, metrics)`.
+class StepGradients(flax.struct.PyTreeNode):
+    """What a step's gradient phase hands to its update phase (one seed's, or (S,)-stacked)."""
 
-    metrics: "step" (the step these losses belong to), "loss" (sum_i w_i L_i), "loss/<task>",
-    "weight/<task>" (weights used), "grad_norm" (global norm of the parameter gradient) and, with
-    GradNorm, "shared_grad_norm/<task>" (||grad L_i|| at the last shared layer).
+    grads: Any  # the parameter gradient of sum_i w_i L_i, shaped like params
+    batch_stats: Any  # the batch statistics after this step's forward
+    weighting: Any  # the task-weighting state after this step
+    metrics: dict
+
+
+def build_train_phases(
+    model_cfg: ModelConfig, train_cfg: TrainConfig, steps_per_epoch: int | None = None
+) -> tuple[
+    Callable[[TrainState, Mapping[str, jax.Array]], StepGradients],
+    Callable[[TrainState, StepGradients], tuple[TrainState, dict]],
+]:
+    """The single-seed train step in two pure phases: `gradients(state, batch) -> StepGradients`
+    (forward, backward, task weighting) and `update(state, step_gradients) -> (state, metrics)`
+    (the optimiser). `build_train_step` composes them; the unrolled seed loop runs the first per
+    seed and the second, elementwise, vmapped over the stacked state (see `_unrolled_train_step`).
     """
     model = ViTacPhys(model_cfg)
     tx = make_optimizer(train_cfg, steps_per_epoch)
@@ -195,7 +206,7 @@ def build_train_step(
     per_task = train_cfg.task_weighting == "gradnorm"
     num_tasks = len(TASKS)
 
-    def train_step(state: TrainState, batch: Mapping[str, jax.Array]):
+    def gradients(state: TrainState, batch: Mapping[str, jax.Array]) -> StepGradients:
         step_key = jax.random.fold_in(state.key, state.step)
         trunk_params, top_params = split_params(state.params)
 
@@ -241,8 +252,6 @@ def build_train_step(
             task_grads = None
         (g_trunk,) = trunk_vjp(g_feat)
         grads = merge_params(g_trunk, g_top)
-        updates, opt_state = tx.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
         _, weighting_state = weighting.update(
             state.weighting, task_grads=task_grads, task_losses=losses_T
         )
@@ -256,14 +265,35 @@ def build_train_step(
         for i, task in enumerate(TASKS):
             metrics[f"loss/{task}"] = losses_T[i]
             metrics[f"weight/{task}"] = weights_T[i]
+        return StepGradients(grads, batch_stats, weighting_state, metrics)
+
+    def update(state: TrainState, g: StepGradients) -> tuple[TrainState, dict]:
+        updates, opt_state = tx.update(g.grads, state.opt_state, state.params)
         new_state = state.replace(
-            params=params,
-            batch_stats=batch_stats,
+            params=optax.apply_updates(state.params, updates),
+            batch_stats=g.batch_stats,
             opt_state=opt_state,
-            weighting=weighting_state,
+            weighting=g.weighting,
             step=state.step + 1,
         )
-        return new_state, metrics
+        return new_state, g.metrics
+
+    return gradients, update
+
+
+def build_train_step(
+    model_cfg: ModelConfig, train_cfg: TrainConfig, steps_per_epoch: int | None = None
+) -> Callable[[TrainState, Mapping[str, jax.Array]], tuple[TrainState, dict]]:
+    """Pure single-seed `train_step(state, batch) -> (state, metrics)`.
+
+    metrics: "step" (the step these losses belong to), "loss" (sum_i w_i L_i), "loss/<task>",
+    "weight/<task>" (weights used), "grad_norm" (global norm of the parameter gradient) and, with
+    GradNorm, "shared_grad_norm/<task>" (||grad L_i|| at the last shared layer).
+    """
+    gradients, update = build_train_phases(model_cfg, train_cfg, steps_per_epoch)
+
+    def train_step(state: TrainState, batch: Mapping[str, jax.Array]):
+        return update(state, gradients(state, batch))
 
     return train_step
 
@@ -329,8 +359,10 @@ def resolve_seed_loop(seed_loop: str, mesh) -> str:
 
     vmap turns convolutions with per-seed kernels into grouped convolutions, which both backends
     run well below the speed of S plain ones. Unrolled (S plain copies of the step in one
-    program), the 3-seed step ran 1.75x faster than vmapped on 2 CPU cores (cpu preset) and 1.37x
-    faster on one GPU (paper preset, bf16), for about twice the compile time (BENCHMARKS.md).
+    program; for training, S copies of its gradient phase and one vmapped optimiser update, see
+    `_unrolled_train_step`), the 3-seed step ran 1.75x faster than vmapped on 2 CPU cores (cpu
+    preset) and 1.37x faster on one GPU (paper preset, bf16), for about twice the compile time
+    (BENCHMARKS.md).
     Across several devices the vmap is the form that shards (one seed per device is then a plain
     convolution). A lax.map over seeds is no alternative: on CPU it ran about 12x slower.
     "serial" issues S calls of one single-seed program per step, each updating its seed's slice
@@ -394,6 +426,49 @@ def _serial_over_seeds(fn: Callable, num_seeds: int, in_axes: tuple, donate: boo
     return over_seeds
 
 
+def _unrolled_train_step(
+    gradients: Callable, update: Callable, num_seeds: int, gather: Gather | None, num_steps: int
+) -> Callable:
+    """The training step over a leading seed axis as S copies of the gradient phase followed by
+    one update of the stacked state, vmapped (the optimiser is elementwise, so vmap costs nothing
+    there); K > 1 scans this S-seed step.
+
+    Why not S copies of the whole step, stacked, as the eval step's unrolled loop does: with the
+    state donated, XLA then copies every state leaf before overwriting it, an extra pass over all
+    seeds' parameters and optimiser state per step (1.9 GB, the whole state, in the paper
+    preset's S = 3 step compiled for the CPU; nothing in the S = 1 or vmapped steps;
+    BENCHMARKS.md); the vmapped update writes the donated buffers in place, as the single-seed
+    step does.
+    """
+    seed_gradients = _with_inputs(gradients, gather, 1, carries_state=False)
+    in_axes = (0,) if gather is None else (None, 0, 0)
+
+    def one_step(states, *inputs):
+        per_seed = [
+            seed_gradients(jax.tree.map(lambda x: x[i], states), *_of_seed(inputs, in_axes, i))
+            for i in range(num_seeds)
+        ]
+        return jax.vmap(update)(states, _stack(per_seed))
+
+    if num_steps == 1:
+        return one_step
+
+    def swap(tree):  # (S, K, ...) <-> (K, S, ...)
+        return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), tree)
+
+    def scanned(states, *inputs):
+        if gather is None:
+            states, metrics = jax.lax.scan(one_step, states, swap(inputs[0]))
+        else:
+            dataset, episode, t = inputs
+            states, metrics = jax.lax.scan(
+                lambda s, et: one_step(s, dataset, *et), states, swap((episode, t))
+            )
+        return states, swap(metrics)
+
+    return scanned
+
+
 def _jit_over_seeds(
     fn: Callable,
     num_seeds: int,
@@ -401,9 +476,12 @@ def _jit_over_seeds(
     donate: bool,
     devices,
     seed_loop: str = "auto",
+    unrolled: Callable | None = None,
 ):
     """jit of `fn` over a leading seed axis: vmapped, unrolled into S copies of the step, or
-    (serial) one single-seed program called S times; donate=True for training steps."""
+    (serial) one single-seed program called S times; donate=True for training steps.
+    `unrolled`: the whole S-seed function to use for the unrolled loop instead of S stacked
+    copies of `fn`."""
     mesh = seed_mesh(num_seeds, None if devices is None else list(devices))
     seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
     in_axes = (0, 0) if gather is None else (0, None, 0, 0)
@@ -412,6 +490,8 @@ def _jit_over_seeds(
         return _serial_over_seeds(fn, num_seeds, in_axes[1:], donate, mesh)
     if loop == "vmap":
         over_seeds = jax.vmap(fn, in_axes=in_axes)
+    elif unrolled is not None:
+        over_seeds = unrolled
     else:
 
         def over_seeds(*args):
@@ -467,9 +547,14 @@ def make_train_step(
 def _make_train_step(
     model_cfg, train_cfg, num_seeds, steps_per_epoch, gather, num_steps, devices, seed_loop
 ):
-    step = build_train_step(model_cfg, train_cfg, steps_per_epoch)
-    fn = _with_inputs(step, gather, num_steps, carries_state=True)
-    return _jit_over_seeds(fn, num_seeds, gather, donate=True, devices=devices, seed_loop=seed_loop)
+    gradients, update = build_train_phases(model_cfg, train_cfg, steps_per_epoch)
+    fn = _with_inputs(
+        lambda state, batch: update(state, gradients(state, batch)), gather, num_steps, True
+    )
+    unrolled = _unrolled_train_step(gradients, update, num_seeds, gather, num_steps)
+    return _jit_over_seeds(
+        fn, num_seeds, gather, donate=True, devices=devices, seed_loop=seed_loop, unrolled=unrolled
+    )
 
 
 def make_eval_step(
