@@ -276,8 +276,8 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # H200, then the stems by space-to-depth and the max pools by slices, 11% more (BENCHMARKS.md,
     # "Where the paper-preset step's time goes"); the max pools' backward on the 2x2 block view
     # instead of the slices' another 14% on one H100 ("The block-view max pool on one NVIDIA
-    # H100"). The cpu preset keeps the plain forms, in which
-    # RESULTS.md's CPU runs were made, so that they reproduce.
+    # H100"). The cpu preset keeps the plain forms, in which RESULTS.md's CPU runs were made, so
+    # that they reproduce.
     "paper": ModelConfig(rnn_unroll=14, space_to_depth_stem=True, max_pool_block_gradient=True),
     # Sized by measurement on 2 shared CPU cores (BENCHMARKS.md, "Predictor core"): an eighth of
     # the paper's widths on inputs average-pooled by 5 (visual 18x32, tactile 36x8) keeps every

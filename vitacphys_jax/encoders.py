@@ -164,10 +164,11 @@ class ResNet(nn.Module):
     def __call__(self, x_NxHxWxC: jax.Array, train: bool) -> jax.Array:
         x = Stem(self.widths[0], self.space_to_depth_stem, self.dtype, name="stem")(x_NxHxWxC)
         x = _batch_norm(self.fused_batch_norm, train, self.dtype)(name="stem_norm")(x)
-        if self.max_pool_block_gradient:
-            x = relu_max_pool(x, "blocks")
+        if self.max_pool_block_gradient:  # takes precedence over max_pool_by_slices
+            pool = "blocks"
         else:
-            x = relu_max_pool(x, "slices" if self.max_pool_by_slices else "reduce_window")
+            pool = "slices" if self.max_pool_by_slices else "reduce_window"
+        x = relu_max_pool(x, pool)
         for stage, (width, num_blocks) in enumerate(zip(self.widths, self.blocks)):
             for block in range(num_blocks):
                 strides = 2 if stage > 0 and block == 0 else 1

@@ -290,7 +290,11 @@ def build_train_step(
     "weight/<task>" (weights used), "grad_norm" (global norm of the parameter gradient) and, with
     GradNorm, "shared_grad_norm/<task>" (||grad L_i|| at the last shared layer).
     """
-    gradients, update = build_train_phases(model_cfg, train_cfg, steps_per_epoch)
+    return _composed(*build_train_phases(model_cfg, train_cfg, steps_per_epoch))
+
+
+def _composed(gradients: Callable, update: Callable) -> Callable:
+    """The whole single-seed step `(state, batch) -> (state, metrics)` from its two phases."""
 
     def train_step(state: TrainState, batch: Mapping[str, jax.Array]):
         return update(state, gradients(state, batch))
@@ -548,9 +552,7 @@ def _make_train_step(
     model_cfg, train_cfg, num_seeds, steps_per_epoch, gather, num_steps, devices, seed_loop
 ):
     gradients, update = build_train_phases(model_cfg, train_cfg, steps_per_epoch)
-    fn = _with_inputs(
-        lambda state, batch: update(state, gradients(state, batch)), gather, num_steps, True
-    )
+    fn = _with_inputs(_composed(gradients, update), gather, num_steps, carries_state=True)
     unrolled = _unrolled_train_step(gradients, update, num_seeds, gather, num_steps)
     return _jit_over_seeds(
         fn, num_seeds, gather, donate=True, devices=devices, seed_loop=seed_loop, unrolled=unrolled
