@@ -1,24 +1,30 @@
 """Generate RESULTS.md from run folders: every number comes from a run's results.json.
 
-    python -m experiments.results_md runs/heldout runs/table2 ... [--out RESULTS.md]
+    python -m experiments.results_md runs/heldout runs/table2 ... [--out RESULTS.md] [--archive DIR]
 
 For each finished run: its table (ours beside the paper's, paper layout), the command, the
 device (card, or CPU model and cores), the preset, seeds and epochs, the wall time and the
 dataset. Then the paper's findings, each checked against every comparable pair of our rows
 (experiments.findings): the verdict is computed, never typed. Unfinished runs are listed as such
 with no numbers.
+
+Run folders hold checkpoints and stay outside git, so `--archive DIR` first copies each finished
+run's record (results.json, config.json, phases.json; machine paths shortened) into DIR/<run>/
+and writes the file from those copies: with DIR in git, RESULTS.md can be regenerated on any
+checkout (`python -m experiments.results_md results/* --notes docs/results_notes.md`).
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import shlex
 import sys
 from pathlib import Path
 
 from experiments import tables
 from experiments.findings import evaluate_findings
-from experiments.run_record import flatten, read_json, utc_now, write_text
+from experiments.run_record import flatten, read_json, utc_now, write_json, write_text
 
 
 def _run_rows(run_dir: Path, results: dict, config: dict) -> list[dict]:
@@ -53,6 +59,45 @@ def _portable(command: str) -> str:
     machine paths mean nothing elsewhere)."""
     words = shlex.split(command)
     return shlex.join(f"<...>/{Path(w).name}" if w.startswith(("/", "~")) else w for w in words)
+
+
+# An absolute path inside a string (a command, a dataset folder), not a ratio such as "N/mm".
+_ABSOLUTE_PATH = re.compile(r"(?<![\w.:<>~-])(?:~|/)[^\s'\"]*")
+RECORD_FILES = ("results.json", "config.json", "phases.json")
+
+
+def _portable_json(value):
+    """A JSON tree with every absolute path shortened to `<...>/<last part>`."""
+    if isinstance(value, str):
+        return _ABSOLUTE_PATH.sub(lambda m: f"<...>/{Path(m.group(0)).name}", value)
+    if isinstance(value, list):
+        return [_portable_json(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _portable_json(v) for k, v in value.items()}
+    return value
+
+
+def archive_run(run_dir: Path, archive_dir: Path) -> Path:
+    """Copy a finished run's record into `archive_dir/<run name>/` (paths made portable).
+
+    Raises FileExistsError when another run of the same name is archived there already, so
+    that two runs never overwrite each other's record silently.
+    """
+    target = archive_dir / run_dir.name
+    if target.resolve() == run_dir.resolve():
+        return target
+    if (target / "results.json").exists():
+        theirs = read_json(target / "config.json").get("created")
+        mine = read_json(run_dir / "config.json").get("created")
+        if theirs != mine:
+            raise FileExistsError(
+                f"{target}: holds the record of another run named {run_dir.name!r} (created "
+                f"{theirs}, this one {mine}); rename one of the run folders"
+            )
+    for name in RECORD_FILES:
+        if (run_dir / name).exists():
+            write_json(target / name, _portable_json(read_json(run_dir / name)))
+    return target
 
 
 def _fmt(x, metric) -> str:
@@ -141,6 +186,11 @@ def _run_section(run_dir: Path, results: dict, config: dict) -> list[str]:
     return lines
 
 
+def _finished(run_dir: Path) -> bool:
+    path = run_dir / "results.json"
+    return path.exists() and bool(read_json(path).get("complete"))
+
+
 def build(run_dirs: list[Path], argv_text: str, notes: str | None = None) -> str:
     lines = [
         "# Results",
@@ -188,10 +238,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--notes", type=Path, default=None, help="markdown appended as is (prose, no numbers)"
     )
+    parser.add_argument(
+        "--archive",
+        type=Path,
+        default=None,
+        help="copy each finished run's record here (DIR/<run>/) and build from the copies",
+    )
     args = parser.parse_args(argv)
+    runs = args.runs
+    if args.archive:
+        runs = [archive_run(d, args.archive) if _finished(d) else d for d in args.runs]
     text = build(
-        args.runs,
-        " ".join(str(r) for r in args.runs)
+        runs,
+        " ".join(str(r) for r in runs)
         + (f" --out {args.out}" if args.out != Path("RESULTS.md") else "")
         + (f" --notes {args.notes}" if args.notes else ""),
         notes=args.notes.read_text() if args.notes else None,

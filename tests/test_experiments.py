@@ -357,6 +357,33 @@ def test_reuse_copies_a_finished_row_of_the_same_settings_instead_of_training(
     assert "reused_from" not in read(out / "ours" / "row_result.json")
 
 
+def test_results_md_archive_keeps_portable_records_that_regenerate_the_same_file(held, tmp_path):
+    archive = tmp_path / "records"
+    direct, kept = tmp_path / "direct.md", tmp_path / "kept.md"
+    assert results_md.main([str(held["out"]), "--out", str(direct)]) == 0
+    assert results_md.main([str(held["out"]), "--out", str(kept), "--archive", str(archive)]) == 0
+    copy = archive / held["out"].name
+    assert sorted(p.name for p in copy.iterdir()) == ["config.json", "phases.json", "results.json"]
+    # No absolute path of this machine survives in the record (the dataset folder, the command).
+    for name in ("config.json", "results.json", "phases.json"):
+        text = (copy / name).read_text()
+        assert str(tmp_path) not in text and str(held["out"].parent) not in text, name
+    assert "<...>/tiny" in (copy / "config.json").read_text()
+    # The tables, devices and findings are the same, whether built from the run or its record.
+    assert direct.read_text().splitlines()[3:] == kept.read_text().splitlines()[3:]
+    assert f"results_md {copy} --out" in kept.read_text().splitlines()[2]
+    # Regenerating from the archive itself works, and another run of the same name is refused.
+    assert results_md.main([str(copy), "--out", str(kept), "--archive", str(archive)]) == 0
+    other = tmp_path / "other" / held["out"].name
+    other.mkdir(parents=True)
+    for name in ("results.json", "config.json"):
+        record = read(held["out"] / name)
+        record["created"] = "2000-01-01T00:00:00+00:00"
+        (other / name).write_text(json.dumps(record))
+    with pytest.raises(FileExistsError, match="another run named"):
+        results_md.main([str(other), "--out", str(kept), "--archive", str(archive)])
+
+
 def test_reuse_of_a_folder_that_holds_no_run_is_refused(dataset, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         ablation_losses.main(common(dataset, tmp_path / "o", "--reuse", str(tmp_path / "none")))
