@@ -34,6 +34,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from vitacphys_jax import train
 from vitacphys_jax.batch_spec import random_batch
@@ -56,6 +57,17 @@ def _flops(stage) -> float:
 # Bytes per element of the HLO element types a state or batch can have.
 _DTYPE_BYTES = dict(pred=1, s8=1, u8=1, bf16=2, f16=2, s16=2, f32=4, s32=4, u32=4, f64=8, s64=8)
 _COPY = re.compile(r"^\s*(?:ROOT )?%?\S+ = (\w+)\[([\d,]*)\]\S* copy\(", re.M)
+
+
+def _serial_copied_gb(step, states, batch_s, num_seeds: int) -> float:
+    """`_copied_gb` of one serial-loop step: S calls of its gradient program and one update."""
+    phases = [
+        step.one_seed(states, np.int32(i), jax.tree.map(lambda x, i=i: x[i], batch_s))
+        for i in range(num_seeds)
+    ]
+    gradient = step.one_seed.lower(states, np.int32(0), jax.tree.map(lambda x: x[0], batch_s))
+    update = step.update.lower(states, *phases)
+    return num_seeds * _copied_gb(gradient.compile()) + _copied_gb(update.compile())
 
 
 def _copied_gb(compiled) -> float:
@@ -208,6 +220,8 @@ def bench(
     jax.block_until_ready((states, metrics))
     pipelined = (time.perf_counter() - t0) / (steps * k)
     train.check_finite(metrics)
+    if not math.isfinite(copied) and k == 1:  # serial: its two programs, after the timing
+        copied = _serial_copied_gb(step, states, batch_s, num_seeds)
     windows = num_seeds * batch
     memory, memory_kind = _peak_memory(jax.devices()[0])
     return {

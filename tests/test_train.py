@@ -95,8 +95,9 @@ def runs():
             out["single"].append((state, _host(metrics)))
             if i == 0:
                 out["batch0"] = jax.tree.map(lambda x: x[0, 0], batches)
-        # The serial seed loop (the K scanned steps of each seed by one single-seed program) and
-        # the unrolled one (K scanned steps of S gradient phases and one vmapped update).
+        # The serial seed loop (K rounds of S calls of a single-seed gradient program and one
+        # vmapped update) and the unrolled one (K scanned steps of S gradient phases and one
+        # vmapped update).
         batches = jax.tree.map(lambda x: x[episodes], dataset)  # (S, K, B, ...)
         batches["t"] = ts
         for loop in ("serial", "unroll"):
@@ -105,7 +106,7 @@ def runs():
             states, metrics = step(states, batches)
             out[loop] = {"state": states, "metrics": _host(metrics)}
             if loop == "serial":
-                out["serial_cache_size"] = step.one_seed._cache_size()
+                out["serial_cache_size"] = (step.one_seed._cache_size(), step.update._cache_size())
         return out
 
 
@@ -144,7 +145,8 @@ def test_serial_and_unrolled_seed_loops_equal_the_vmapped_step(runs, loop):
         np.testing.assert_allclose(other["metrics"][name], vm["metrics"][name], **tol)
     np.testing.assert_array_equal(np.asarray(other["state"].step), K)
     if loop == "serial":
-        assert runs["serial_cache_size"] == 1  # one program for the S seeds
+        # one gradient program for the S seeds, one update program for the K steps
+        assert runs["serial_cache_size"] == (1, 1)
 
 
 def test_second_call_does_not_recompile(runs):

@@ -369,8 +369,9 @@ def resolve_seed_loop(seed_loop: str, mesh) -> str:
     (BENCHMARKS.md).
     Across several devices the vmap is the form that shards (one seed per device is then a plain
     convolution). A lax.map over seeds is no alternative: on CPU it ran about 12x slower.
-    "serial" issues S calls of one single-seed program per step, each updating its seed's slice
-    of the stacked, donated state (compiled once, for one seed; one device only).
+    "serial" issues per step S calls of one single-seed gradient program and one call of the
+    vmapped optimiser update (training; see `_serial_train_step`), or S calls of one single-seed
+    program (evaluation); compiled once for all seeds, one device only.
     """
     if seed_loop not in SEED_LOOPS:
         raise ValueError(f"seed_loop must be one of {SEED_LOOPS}, got {seed_loop!r}")
@@ -391,43 +392,92 @@ def _stack(outs: list) -> Any:
     return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
 
 
-def _serial_over_seeds(fn: Callable, num_seeds: int, in_axes: tuple, donate: bool, mesh):
-    """`fn` over a leading seed axis as S calls per step of one jitted single-seed program.
+def _one_seed_program(fn: Callable, num_inputs: int, mesh) -> Callable:
+    """jit of `fn(seed i's slice of the stacked state, *inputs)` as `program(states, i, *inputs)`.
 
-    The program takes the whole stacked state and the seed index; it reads that seed's slice and
-    (training: donate=True, fn returns (state, metrics)) writes the new one back into the donated
-    stack, in place. in_axes: of the inputs after the state (0: sliced per seed on the way in,
-    None: shared). Outputs are stacked to (S, ...). The returned function carries the program as
-    `.one_seed` (one compilation serves every seed).
+    The seed index is an argument, so one compilation serves every seed. Nothing is donated: the
+    program only reads the state.
     """
     seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
 
     def one_seed(states, i, *inputs):
         state = jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), states)
-        if not donate:
-            return fn(state, *inputs)
-        new, metrics = fn(state, *inputs)
-        put = jax.lax.dynamic_update_index_in_dim
-        return jax.tree.map(lambda x, n: put(x, n, i, 0), states, new), metrics
+        return fn(state, *inputs)
 
-    program = jax.jit(
+    return jax.jit(
         one_seed,
-        donate_argnums=(0,) if donate else (),
-        in_shardings=(seeds, replicated) + (replicated,) * len(in_axes),
-        out_shardings=(seeds, replicated) if donate else replicated,
+        in_shardings=(seeds, replicated) + (replicated,) * num_inputs,
+        out_shardings=replicated,
     )
 
+
+def _serial_over_seeds(fn: Callable, num_seeds: int, in_axes: tuple, mesh):
+    """`fn` (not updating the state: evaluation) over a leading seed axis as S calls of one
+    jitted single-seed program. in_axes: of the inputs after the state (0: sliced per seed on
+    the way in, None: shared). Outputs are stacked to (S, ...); the program is `.one_seed`."""
+    program = _one_seed_program(fn, len(in_axes), mesh)
+
     def over_seeds(states, *inputs):
-        outs = []
-        for i in range(num_seeds):
-            out = program(states, np.int32(i), *_of_seed(inputs, in_axes, i))
-            if donate:
-                states, out = out
-            outs.append(out)
-        return (states, _stack(outs)) if donate else _stack(outs)
+        return _stack(
+            [program(states, np.int32(i), *_of_seed(inputs, in_axes, i)) for i in range(num_seeds)]
+        )
 
     over_seeds.one_seed = program
     return over_seeds
+
+
+def _serial_train_step(
+    gradients: Callable, update: Callable, num_seeds: int, gather: Gather | None, num_steps: int
+) -> Callable:
+    """The training step over a leading seed axis as S calls of one single-seed gradient program
+    and one call of the vmapped update of the stacked, donated state (the unrolled loop's two
+    phases, `_unrolled_train_step`, as separate programs); K > 1 steps are K such rounds.
+
+    Returns `build(mesh) -> step`; the step carries the programs as `.one_seed` (the gradient
+    phase, one compilation for every seed) and `.update`. Why not one single-seed program that
+    writes its seed's slice back into the donated stack: XLA then copies every leaf of the
+    stacked state before the write, in each of the S calls (the paper preset's 3-seed program
+    compiled for the CPU: 2.6 GB per call, 1.3 times the 1.9 GB state; BENCHMARKS.md); the
+    vmapped update writes in place.
+    """
+    seed_gradients = _with_inputs(gradients, gather, 1, carries_state=False)
+    in_axes = (0,) if gather is None else (None, 0, 0)
+
+    def build(mesh):
+        gradient_program = _one_seed_program(seed_gradients, len(in_axes), mesh)
+        seeds = seed_sharding(mesh)
+        # The S phases go in as separate buffers and are stacked inside the program, where the
+        # stack fuses into the update's elementwise loops instead of being written out.
+        update_program = jax.jit(
+            lambda states, *phases: jax.vmap(update)(states, _stack(phases)),
+            donate_argnums=(0,),
+            out_shardings=seeds,
+        )
+
+        def one_step(states, *inputs):
+            phases = [
+                gradient_program(states, np.int32(i), *_of_seed(inputs, in_axes, i))
+                for i in range(num_seeds)
+            ]
+            return update_program(states, *phases)
+
+        def step(states, *inputs):
+            if num_steps == 1:
+                return one_step(states, *inputs)
+            metrics = []
+            for k in range(num_steps):  # inputs (S, K, ...) with a seed axis: step k's slice
+                at_k = [
+                    a if ax is None else jax.tree.map(lambda x: x[:, k], a)
+                    for a, ax in zip(inputs, in_axes)
+                ]
+                states, m = one_step(states, *at_k)
+                metrics.append(m)
+            return states, jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *metrics)
+
+        step.one_seed, step.update = gradient_program, update_program
+        return step
+
+    return build
 
 
 def _unrolled_train_step(
@@ -481,17 +531,22 @@ def _jit_over_seeds(
     devices,
     seed_loop: str = "auto",
     unrolled: Callable | None = None,
+    serial: Callable | None = None,
 ):
     """jit of `fn` over a leading seed axis: vmapped, unrolled into S copies of the step, or
     (serial) one single-seed program called S times; donate=True for training steps.
     `unrolled`: the whole S-seed function to use for the unrolled loop instead of S stacked
-    copies of `fn`."""
+    copies of `fn`; `serial`: `build(mesh)` of the serial loop's step (training)."""
     mesh = seed_mesh(num_seeds, None if devices is None else list(devices))
     seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
     in_axes = (0, 0) if gather is None else (0, None, 0, 0)
     loop = resolve_seed_loop(seed_loop, mesh)
     if loop == "serial":
-        return _serial_over_seeds(fn, num_seeds, in_axes[1:], donate, mesh)
+        if serial is not None:
+            return serial(mesh)
+        if donate:
+            raise ValueError("a state-updating serial loop needs its two-phase `serial` builder")
+        return _serial_over_seeds(fn, num_seeds, in_axes[1:], mesh)
     if loop == "vmap":
         over_seeds = jax.vmap(fn, in_axes=in_axes)
     elif unrolled is not None:
@@ -553,9 +608,15 @@ def _make_train_step(
 ):
     gradients, update = build_train_phases(model_cfg, train_cfg, steps_per_epoch)
     fn = _with_inputs(_composed(gradients, update), gather, num_steps, carries_state=True)
-    unrolled = _unrolled_train_step(gradients, update, num_seeds, gather, num_steps)
     return _jit_over_seeds(
-        fn, num_seeds, gather, donate=True, devices=devices, seed_loop=seed_loop, unrolled=unrolled
+        fn,
+        num_seeds,
+        gather,
+        donate=True,
+        devices=devices,
+        seed_loop=seed_loop,
+        unrolled=_unrolled_train_step(gradients, update, num_seeds, gather, num_steps),
+        serial=_serial_train_step(gradients, update, num_seeds, gather, num_steps),
     )
 
 
