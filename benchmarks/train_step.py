@@ -59,14 +59,13 @@ _DTYPE_BYTES = dict(pred=1, s8=1, u8=1, bf16=2, f16=2, s16=2, f32=4, s32=4, u32=
 _COPY = re.compile(r"^\s*(?:ROOT )?%?\S+ = (\w+)\[([\d,]*)\]\S* copy\(", re.M)
 
 
-def _serial_copied_gb(step, states, batch_s, num_seeds: int) -> float:
-    """`_copied_gb` of one serial-loop step: S calls of its gradient program and one update."""
-    phases = [
-        step.one_seed(states, np.int32(i), jax.tree.map(lambda x, i=i: x[i], batch_s))
-        for i in range(num_seeds)
-    ]
-    gradient = step.one_seed.lower(states, np.int32(0), jax.tree.map(lambda x: x[0], batch_s))
-    update = step.update.lower(states, *phases)
+def _serial_copied_gb(step, states, batch_1, num_seeds: int) -> float:
+    """`_copied_gb` of one serial-loop step (batch_1: one step's (S, B, ...) batch): S calls of
+    its gradient program and one of its update program."""
+    seed_batch = jax.tree.map(lambda x: x[0], batch_1)
+    gradient = step.one_seed.lower(states, np.int32(0), seed_batch)
+    phase = jax.eval_shape(step.one_seed, states, np.int32(0), seed_batch)
+    update = step.update.lower(states, *[phase] * num_seeds)
     return num_seeds * _copied_gb(gradient.compile()) + _copied_gb(update.compile())
 
 
@@ -179,10 +178,12 @@ def bench(
 ) -> dict:
     k = scan_steps
     step, states, batch_s = setup(preset, num_seeds, dtype, batch, overrides, seed_loop, k)
+    loop = train.resolve_seed_loop(seed_loop, seed_mesh(num_seeds))
+    batch_1 = batch_s if k == 1 else jax.tree.map(lambda x: x[:, 0], batch_s)  # one step's
     t0 = time.perf_counter()
-    if train.resolve_seed_loop(seed_loop, seed_mesh(num_seeds)) == "serial":
-        # The serial seed loop is S calls of one jitted program: its first call compiles it
-        # (the compile column then includes one step).
+    if loop == "serial":
+        # The serial seed loop is S calls of a jitted gradient program and one of an update
+        # program: its first call compiles both (the compile column then includes one step).
         states, metrics = step(states, batch_s)
         jax.block_until_ready((states, metrics))
         compiled, flops, copied = step, float("nan"), float("nan")
@@ -197,7 +198,6 @@ def bench(
         copied = _copied_gb(compiled)
     compile_s = time.perf_counter() - t0
     if not math.isfinite(flops):  # K > 1, or a backend without a lowered cost analysis
-        batch_1 = batch_s if k == 1 else jax.tree.map(lambda x: x[:, 0], batch_s)
         flops = flops_on_cpu(preset, num_seeds, dtype, batch, overrides, states, batch_1)
     # The compiled program itself: calling a jitted `step` would compile a second time.
     for _ in range(warmup):
@@ -220,8 +220,8 @@ def bench(
     jax.block_until_ready((states, metrics))
     pipelined = (time.perf_counter() - t0) / (steps * k)
     train.check_finite(metrics)
-    if not math.isfinite(copied) and k == 1:  # serial: its two programs, after the timing
-        copied = _serial_copied_gb(step, states, batch_s, num_seeds)
+    if loop == "serial":  # its K rounds of two programs, compiled again here, after the timing
+        copied = k * _serial_copied_gb(step, states, batch_1, num_seeds)
     windows = num_seeds * batch
     memory, memory_kind = _peak_memory(jax.devices()[0])
     return {
@@ -242,7 +242,7 @@ def bench(
         "copied_gb": copied,
         "steps": steps,
         "overrides": overrides,
-        "seed_loop": train.resolve_seed_loop(seed_loop, seed_mesh(num_seeds)),
+        "seed_loop": loop,
         "scan_steps": k,
     }
 

@@ -392,6 +392,23 @@ def _stack(outs: list) -> Any:
     return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
 
 
+def _input_axes(gather: Gather | None) -> tuple:
+    """Seed axes of a step's inputs after the state: a batch (0), or (dataset (shared), episode,
+    t)."""
+    return (0,) if gather is None else (None, 0, 0)
+
+
+def _stacked_update(update: Callable) -> Callable:
+    """`update` of the stacked state from S per-seed gradient phases, vmapped over the seeds
+    (the optimiser is elementwise, so vmap costs nothing there, and the donated state is written
+    in place)."""
+
+    def update_all(states, *phases):
+        return jax.vmap(update)(states, _stack(phases))
+
+    return update_all
+
+
 def _one_seed_program(fn: Callable, num_inputs: int, mesh) -> Callable:
     """jit of `fn(seed i's slice of the stacked state, *inputs)` as `program(states, i, *inputs)`.
 
@@ -441,18 +458,14 @@ def _serial_train_step(
     vmapped update writes in place.
     """
     seed_gradients = _with_inputs(gradients, gather, 1, carries_state=False)
-    in_axes = (0,) if gather is None else (None, 0, 0)
+    in_axes = _input_axes(gather)
 
     def build(mesh):
         gradient_program = _one_seed_program(seed_gradients, len(in_axes), mesh)
         seeds = seed_sharding(mesh)
         # The S phases go in as separate buffers and are stacked inside the program, where the
         # stack fuses into the update's elementwise loops instead of being written out.
-        update_program = jax.jit(
-            lambda states, *phases: jax.vmap(update)(states, _stack(phases)),
-            donate_argnums=(0,),
-            out_shardings=seeds,
-        )
+        update_program = jax.jit(_stacked_update(update), donate_argnums=(0,), out_shardings=seeds)
 
         def one_step(states, *inputs):
             phases = [
@@ -495,14 +508,15 @@ def _unrolled_train_step(
     step does.
     """
     seed_gradients = _with_inputs(gradients, gather, 1, carries_state=False)
-    in_axes = (0,) if gather is None else (None, 0, 0)
+    in_axes = _input_axes(gather)
+    update_all = _stacked_update(update)
 
     def one_step(states, *inputs):
         per_seed = [
             seed_gradients(jax.tree.map(lambda x: x[i], states), *_of_seed(inputs, in_axes, i))
             for i in range(num_seeds)
         ]
-        return jax.vmap(update)(states, _stack(per_seed))
+        return update_all(states, *per_seed)
 
     if num_steps == 1:
         return one_step
@@ -539,7 +553,7 @@ def _jit_over_seeds(
     copies of `fn`; `serial`: `build(mesh)` of the serial loop's step (training)."""
     mesh = seed_mesh(num_seeds, None if devices is None else list(devices))
     seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
-    in_axes = (0, 0) if gather is None else (0, None, 0, 0)
+    in_axes = (0, *_input_axes(gather))
     loop = resolve_seed_loop(seed_loop, mesh)
     if loop == "serial":
         if serial is not None:
