@@ -1,6 +1,11 @@
 """The dataset generator end to end on the tiny preset: format, labels, resume, determinism,
 figures, and the learnability probe (touch must beat looks on mass and friction)."""
 
+import json
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -20,13 +25,31 @@ from vitacphys_jax.sim import presets
 pytestmark = [pytest.mark.mjx, pytest.mark.slow]
 
 
+def generate_optimised(out, **options) -> dict:
+    """`generate.generate(out, "tiny", 0, ...)` in a fresh process with XLA's backend optimisation.
+
+    The suite compiles with it off (conftest.py): its programs are small and compile-bound. The
+    simulation's programs are the exception, run time dominates them: on 2 cores the tiny preset
+    takes about 96 s optimised against 180 s unoptimised. Every generation of one dataset goes
+    through here, with the dataset's compilation cache: the rewrite loads the programs that wrote
+    the episodes instead of compiling them again.
+    """
+    flags = os.environ.get("XLA_FLAGS", "").split()
+    env = dict(
+        os.environ,
+        XLA_FLAGS=" ".join(f for f in flags if "xla_backend_optimization_level" not in f),
+    )
+    call = f"generate.generate({str(out)!r}, 'tiny', 0, progress=False, **{options!r})"
+    code = f"import json; from data_pipeline import generate; print(json.dumps({call}))"
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim_tiny")
-    summary = generate.generate(
-        out, "tiny", seed=0, progress=False, compile_cache=False, write_processes=0
-    )
-    return out, summary
+    return out, generate_optimised(out, write_processes=0)
 
 
 def test_summary_and_counts(tiny):
@@ -93,9 +116,7 @@ def test_resume_rewrites_only_missing_episodes_identically(tiny):
         episode_path(out, e).unlink()
     # The fixture wrote inline (fewer than 6 cores or not); this rewrite goes through 2 writer
     # processes, so it also checks that they write what the inline path wrote.
-    summary = generate.generate(
-        out, "tiny", 0, progress=False, write_figs=False, compile_cache=False, write_processes=2
-    )
+    summary = generate_optimised(out, write_figs=False, write_processes=2)
     assert summary["measurements_reused"]
     assert summary["written"] == 2 and summary["skipped"] == len(ids) - 2
     assert episode_path(out, kept).stat().st_mtime_ns == kept_mtime
