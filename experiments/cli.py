@@ -288,7 +288,8 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
         default="auto",
         help="how the seeds share a device: one vmapped step, S unrolled copies of the step in "
         "one program, or S calls of a single-seed program (serial) (auto: unrolled on a single "
-        "device); same results up to rounding, so a run may resume with another choice",
+        "device, the fastest on one GPU; serial needs about half its memory but is slower "
+        "there); same results up to rounding, so a run may resume with another choice",
     )
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
     run.add_argument(

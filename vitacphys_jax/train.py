@@ -371,7 +371,9 @@ def resolve_seed_loop(seed_loop: str, mesh) -> str:
     convolution). A lax.map over seeds is no alternative: on CPU it ran about 12x slower.
     "serial" issues per step S calls of one single-seed gradient program and one call of the
     vmapped optimiser update (training; see `_serial_train_step`), or S calls of one single-seed
-    program (evaluation); compiled once for all seeds, one device only.
+    program (evaluation); compiled once for all seeds, one device only. It needs the least
+    memory (paper preset, S = 3, one H100: 6.1 GiB against 12.8 unrolled) but ran 42% slower
+    per seed-window than S = 1 there, where the unrolled step ran 5% faster (BENCHMARKS.md).
     """
     if seed_loop not in SEED_LOOPS:
         raise ValueError(f"seed_loop must be one of {SEED_LOOPS}, got {seed_loop!r}")
