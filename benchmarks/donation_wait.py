@@ -27,27 +27,25 @@ import jax
 import jax.numpy as jnp
 
 
-def reader_program(n: int, loops: int):
-    """jit of (x, y) -> sum(x) + sum(tanh(y @ y) applied `loops` times): reads x, runs long."""
-
-    def reader(x, y):
-        out = jax.lax.fori_loop(0, loops, lambda _, c: jnp.tanh(c @ y) / n, y)
-        return x.sum() + out.sum()
-
-    return jax.jit(reader)
+@jax.jit
+def reader(x, y, loops):
+    """sum(x) + the sum of c -> tanh(c @ y) / n applied `loops` times from y: reads x, runs long;
+    `loops` is traced, so one compilation serves every length."""
+    n = y.shape[0]
+    out = jax.lax.fori_loop(0, loops, lambda _, c: jnp.tanh(c @ y) / n, y)
+    return x.sum() + out.sum()
 
 
 def calibrate(n: int, reader_ms: float) -> tuple[int, float]:
     """Loop count making the reader run about `reader_ms`, and its measured median run time."""
     x, y = jnp.ones((4,)), jnp.ones((n, n), jnp.float32)
     loops = 4
+    jax.block_until_ready(reader(x, y, loops))
     while True:
-        f = reader_program(n, loops)
-        jax.block_until_ready(f(x, y))
         times = []
         for _ in range(3):
             t0 = time.perf_counter()
-            jax.block_until_ready(f(x, y))
+            jax.block_until_ready(reader(x, y, loops))
             times.append(1e3 * (time.perf_counter() - t0))
         ms = statistics.median(times)
         if ms >= reader_ms or loops >= 1 << 16:
@@ -55,7 +53,7 @@ def calibrate(n: int, reader_ms: float) -> tuple[int, float]:
         loops = max(loops * 2, int(loops * reader_ms / max(ms, 1e-3)))
 
 
-def time_writer(reader, writer, mb: int, n: int, repeats: int) -> dict:
+def time_writer(loops: int, writer, mb: int, n: int, repeats: int) -> dict:
     """Median host milliseconds for the writer's dispatch to return, the reader in flight."""
     y = jnp.ones((n, n), jnp.float32)
     elements = mb * (1 << 20) // 4
@@ -64,13 +62,13 @@ def time_writer(reader, writer, mb: int, n: int, repeats: int) -> dict:
         x = jnp.ones((elements,), jnp.float32)
         jax.block_until_ready(x)
         t0 = time.perf_counter()
-        r = reader(x, y)  # returns once issued; x is read on the device later
+        r = reader(x, y, loops)  # returns once issued; x is read on the device later
         t1 = time.perf_counter()
         x2 = writer(x)
         t2 = time.perf_counter()
         jax.block_until_ready((r, x2))
         t3 = time.perf_counter()
-        if rep:  # the first round compiles the writer
+        if rep:  # the first round compiles the writer (and the reader for x)
             dispatch.append(1e3 * (t2 - t1))
             total.append(1e3 * (t3 - t0))
     return {
@@ -99,12 +97,11 @@ def main(argv=None) -> int:
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind} (jax {jax.__version__})")
     loops, reader_ms = calibrate(args.matrix, args.reader_ms)
-    reader = reader_program(args.matrix, loops)
     rows = []
     for donate in (False, True):
         writer = jax.jit(lambda x: x + 1.0, donate_argnums=(0,) if donate else ())
         row = {"donated": donate, "mb": args.mb, "reader_ms": reader_ms}
-        row.update(time_writer(reader, writer, args.mb, args.matrix, args.repeats))
+        row.update(time_writer(loops, writer, args.mb, args.matrix, args.repeats))
         rows.append(row)
     print(
         f"reader: {loops} matmuls of {args.matrix} x {args.matrix}, {reader_ms:.1f} ms; "

@@ -384,8 +384,9 @@ def resolve_seed_loop(seed_loop: str, mesh) -> str:
     return seed_loop
 
 
-def _of_seed(args: tuple, in_axes: tuple, i: int) -> list:
-    """Seed i's slice of every argument with a seed axis (in_axes 0); the others as they are."""
+def _of_seed(args: tuple, in_axes: tuple, i) -> list:
+    """Seed i's slice of every argument with a seed axis (in_axes 0); the others as they are.
+    `i` is any index of that axis, e.g. `np.s_[:, k]` for step k of every seed."""
     return [a if ax is None else jax.tree.map(lambda x: x[i], a) for a, ax in zip(args, in_axes)]
 
 
@@ -481,11 +482,7 @@ def _serial_train_step(
                 return one_step(states, *inputs)
             metrics = []
             for k in range(num_steps):  # inputs (S, K, ...) with a seed axis: step k's slice
-                at_k = [
-                    a if ax is None else jax.tree.map(lambda x: x[:, k], a)
-                    for a, ax in zip(inputs, in_axes)
-                ]
-                states, m = one_step(states, *at_k)
+                states, m = one_step(states, *_of_seed(inputs, in_axes, np.s_[:, k]))
                 metrics.append(m)
             return states, jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *metrics)
 
