@@ -19,12 +19,13 @@ against a plain one near zero.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
 import jax
 import jax.numpy as jnp
+
+from experiments.run_record import write_json
 
 
 @jax.jit
@@ -112,10 +113,7 @@ def main(argv=None) -> int:
         name = "donating x" if row["donated"] else "not donating"
         print(f"{name:<14}{row['writer_dispatch_ms']:>28.2f}{row['all_done_ms']:>26.1f}")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(
-                {"device": f"{device.platform} {device.device_kind}", "rows": rows}, f, indent=1
-            )
+        write_json(args.json, {"device": f"{device.platform} {device.device_kind}", "rows": rows})
     return 0
 
 

@@ -30,6 +30,8 @@ import jax
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from train_step import parse_overrides, setup
 
+from experiments.run_record import write_json
+
 # Substrings of kernel names, checked in order; the first match names the class.
 KERNEL_CLASSES = (
     ("convolution", ("conv", "fprop", "dgrad", "wgrad", "implicit", "xmma_", "cudnn")),
@@ -183,9 +185,7 @@ def main(argv=None) -> int:
             if k["source"]:
                 print(f"{'':14}<- {k['source'][-160:]}")
     if args.json:
-        with open(args.json + ".tmp", "w") as f:
-            json.dump(summary, f, indent=1)
-        os.replace(args.json + ".tmp", args.json)
+        write_json(args.json, summary)
     return 0
 
 

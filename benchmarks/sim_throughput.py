@@ -13,12 +13,12 @@ joint positions (kinematics + ray-cast camera, 160 x 90), frames/s. Each row: th
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import jax
 import numpy as np
 
+from experiments.run_record import write_json
 from vitacphys_jax.sim import catalogue, env, rollout, world
 
 
@@ -111,10 +111,7 @@ def main(argv=None) -> int:
             flush=True,
         )
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(
-                {"device": f"{device.platform} {device.device_kind}", "rows": rows}, f, indent=1
-            )
+        write_json(args.json, {"device": f"{device.platform} {device.device_kind}", "rows": rows})
     return 0
 
 

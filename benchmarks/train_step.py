@@ -22,20 +22,18 @@ from __future__ import annotations
 
 import argparse
 import ast
-import json
 import math
-import os
 import re
 import resource
 import statistics
 import sys
-import tempfile
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments.run_record import write_json
 from vitacphys_jax import train
 from vitacphys_jax.batch_spec import random_batch
 from vitacphys_jax.config import model_preset, train_preset
@@ -327,12 +325,7 @@ def main(argv=None) -> int:
             f"{r['copied_gb']:>9.3f}"
         )
     if args.json:
-        folder = os.path.dirname(os.path.abspath(args.json))
-        with tempfile.NamedTemporaryFile("w", dir=folder, delete=False, suffix=".tmp") as f:
-            json.dump(
-                {"device": f"{device.platform} {device.device_kind}", "rows": rows}, f, indent=1
-            )
-        os.replace(f.name, args.json)
+        write_json(args.json, {"device": f"{device.platform} {device.device_kind}", "rows": rows})
     return 0
 
 
