@@ -23,7 +23,7 @@ import numpy as np
 from data_pipeline.dataset_format import DatasetError, list_episode_ids, read_manifest
 from data_pipeline.flow_cache import DEFAULT_FLOW, build_flow_cache, cache_file
 from data_pipeline.loader import LoadedDataset, load_dataset
-from data_pipeline.text_cache import ensure_text_features
+from data_pipeline.text_cache import encoder_fingerprint, ensure_text_features
 from data_pipeline.validate import validate_dataset
 from experiments.default_data import ensure_default_dataset
 from experiments.run_record import PhaseTimer, sha256_file
@@ -51,7 +51,7 @@ class PreparedData:
     kind: str  # "sim-default" or "user"
     manifest_sha256: str
     text_dim: int
-    text_source: dict  # describer and encoder of the text features
+    text_source: dict  # describe_text_source(): describer, encoder name, what fixes the features
     generated_now: bool
 
     def describe(self) -> dict:
@@ -89,6 +89,18 @@ def _flow_pending(dataset_dir: Path) -> bool:
         except (OSError, ValueError):
             return True
     return False
+
+
+def describe_text_source(describer: str, encoder: Path | None) -> dict:
+    """Where the text features come from: the describer, the encoder's name for display, and
+    what determines the features (weights checksum, pooling, lengths; no path), so that a
+    run's fingerprint follows the encoder's content, not the folder it was given as."""
+    features = encoder_fingerprint(encoder)
+    return {
+        "describer": describer,
+        "encoder": features.pop("encoder"),
+        "encoder_fingerprint": features,
+    }
 
 
 def prepare_data(
@@ -166,9 +178,6 @@ def prepare_data(
         kind=kind,
         manifest_sha256=sha256_file(dataset_dir / "manifest.json"),
         text_dim=int(features.shape[-1]),
-        text_source={
-            "describer": describer,
-            "encoder": str(encoder) if encoder else "all-MiniLM-L6-v2",
-        },
+        text_source=describe_text_source(describer, encoder),
         generated_now=generated_now,
     )

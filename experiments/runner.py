@@ -123,7 +123,8 @@ def plan_rows(
             "scan_steps": options.scan_steps,
             "dataset_manifest_sha256": data.manifest_sha256,
             "flow_key": data.loaded.flow_key,
-            "text": data.text_source,
+            # the encoder's content, not its name or folder (data_prep.describe_text_source)
+            "text": {k: x for k, x in data.text_source.items() if k != "encoder"},
         }
         plans.append(
             RowPlan(

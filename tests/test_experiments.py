@@ -7,8 +7,10 @@ cross-entropy row, a different model).
 """
 
 import contextlib
+import hashlib
 import io
 import json
+import os
 import shutil
 import types
 
@@ -37,7 +39,7 @@ from experiments import (
 )
 from experiments import training as training_module
 from experiments.cli import INCOMPLETE_EXIT_CODE
-from experiments.data_prep import prepare_data
+from experiments.data_prep import describe_text_source, prepare_data
 from experiments.run_record import PhaseTimer
 from experiments.training import Controls, RunIncomplete, plan_epochs, train_seeds
 from vitacphys_jax import checkpoint
@@ -549,3 +551,30 @@ def test_default_dataset_is_generated_once_atomically(tmp_path, monkeypatch):
     assert calls[0].name.startswith(".") and not calls[0].exists()  # generated aside, renamed
     again = default_data.ensure_default_dataset(progress=False, log=lambda m: None)
     assert again == (folder, kind, False) and len(calls) == 1
+
+
+def test_text_source_follows_the_encoders_content_not_its_folder(tmp_path):
+    """Run fingerprints include the text source: the same weights under another path must give
+    the same source (resume and --reuse keep working), changed weights a different one."""
+    from vitacphys_jax.text.weights import default_encoder_dir
+
+    bundled = default_encoder_dir()
+    linked = tmp_path / "linked"
+    os.symlink(bundled, linked)
+    copied = tmp_path / "my-encoder"
+    shutil.copytree(bundled, copied)
+    default, via_link, via_copy = (describe_text_source("scene", e) for e in (None, linked, copied))
+    assert default["encoder"] == "all-MiniLM-L6-v2" and via_copy["encoder"] == "my-encoder"
+    assert default["encoder_fingerprint"] == via_link["encoder_fingerprint"]
+    assert default["encoder_fingerprint"] == via_copy["encoder_fingerprint"]
+    weights = copied / "model.safetensors"
+    want = hashlib.sha256(weights.read_bytes()).hexdigest()
+    assert default["encoder_fingerprint"]["weights_sha256"] == want
+    assert not any(str(tmp_path) in str(v) for v in via_copy.values())
+
+    blob = bytearray(weights.read_bytes())
+    blob[-1] ^= 1  # one bit of the last tensor: still a readable file, other features
+    weights.write_bytes(bytes(blob))
+    changed = describe_text_source("scene", copied)
+    assert changed["encoder_fingerprint"]["weights_sha256"] != want
+    assert describe_text_source("vlm", None)["describer"] == "vlm"
