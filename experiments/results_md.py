@@ -9,9 +9,10 @@ dataset. Then the paper's findings, each checked against every comparable pair o
 with no numbers.
 
 Run folders hold checkpoints and stay outside git, so `--archive DIR` first copies each finished
-run's record (results.json, config.json, phases.json; machine paths shortened) into DIR/<run>/
-and writes the file from those copies: with DIR in git, RESULTS.md can be regenerated on any
-checkout (`python -m experiments.results_md results/* --notes docs/results_notes.md`).
+run's record (results.json, config.json, phases.json, and each row's metrics_seed*.json with its
+per-epoch history; machine paths shortened) into DIR/<run>/ and writes the file from those
+copies: with DIR in git, RESULTS.md can be regenerated on any checkout
+(`python -m experiments.results_md results/* --notes docs/results_notes.md`).
 """
 
 from __future__ import annotations
@@ -64,6 +65,7 @@ def _portable(command: str) -> str:
 # An absolute path inside a string (a command, a dataset folder), not a ratio such as "N/mm".
 _ABSOLUTE_PATH = re.compile(r"(?<![\w.:<>~-])(?:~|/)[^\s'\"]*")
 RECORD_FILES = ("results.json", "config.json", "phases.json")
+ROW_RECORD_GLOB = "metrics_seed*.json"
 
 
 def _portable_json(value):
@@ -97,6 +99,12 @@ def archive_run(run_dir: Path, archive_dir: Path) -> Path:
     for name in RECORD_FILES:
         if (run_dir / name).exists():
             write_json(target / name, _portable_json(read_json(run_dir / name)))
+    # Each row's per-seed metrics (test metrics, split, per-epoch history: what the notes quote
+    # about training) are small; the checkpoints, predictions and plots stay in the run folder.
+    for folder in (run_dir, *sorted(d for d in run_dir.iterdir() if d.is_dir())):
+        for path in sorted(folder.glob(ROW_RECORD_GLOB)):
+            rel = path.relative_to(run_dir)
+            write_json(target / rel, _portable_json(read_json(path)))
     return target
 
 

@@ -365,9 +365,16 @@ def test_results_md_archive_keeps_portable_records_that_regenerate_the_same_file
     assert results_md.main([str(held["out"]), "--out", str(direct)]) == 0
     assert results_md.main([str(held["out"]), "--out", str(kept), "--archive", str(archive)]) == 0
     copy = archive / held["out"].name
-    assert sorted(p.name for p in copy.iterdir()) == ["config.json", "phases.json", "results.json"]
+    seeds = [f"metrics_seed{s}.json" for s in (0, 1)]
+    assert sorted(p.name for p in copy.iterdir()) == [
+        "config.json",
+        *seeds,
+        "phases.json",
+        "results.json",
+    ]
+    assert read(copy / seeds[1])["history"] == read(held["out"] / seeds[1])["history"]
     # No absolute path of this machine survives in the record (the dataset folder, the command).
-    for name in ("config.json", "results.json", "phases.json"):
+    for name in ("config.json", "results.json", "phases.json", *seeds):
         text = (copy / name).read_text()
         assert str(tmp_path) not in text and str(held["out"].parent) not in text, name
     assert "<...>/tiny" in (copy / "config.json").read_text()
