@@ -25,7 +25,14 @@ from pathlib import Path
 
 from experiments import tables
 from experiments.findings import evaluate_findings
-from experiments.run_record import flatten, read_json, utc_now, write_json, write_text
+from experiments.run_record import (
+    flatten,
+    read_json,
+    row_folders,
+    utc_now,
+    write_json,
+    write_text,
+)
 
 
 def _run_rows(run_dir: Path, results: dict, config: dict) -> list[dict]:
@@ -101,7 +108,7 @@ def archive_run(run_dir: Path, archive_dir: Path) -> Path:
             write_json(target / name, _portable_json(read_json(run_dir / name)))
     # Each row's per-seed metrics (test metrics, split, per-epoch history: what the notes quote
     # about training) are small; the checkpoints, predictions and plots stay in the run folder.
-    for folder in (run_dir, *sorted(d for d in run_dir.iterdir() if d.is_dir())):
+    for folder in row_folders(run_dir):
         for path in sorted(folder.glob(ROW_RECORD_GLOB)):
             rel = path.relative_to(run_dir)
             write_json(target / rel, _portable_json(read_json(path)))

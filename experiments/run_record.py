@@ -185,6 +185,11 @@ def read_json(path: str | os.PathLike) -> Any:
         return json.load(f)
 
 
+def row_folders(run: Path) -> list[Path]:
+    """The row folders of a run folder: itself (one-row scripts) and its subfolders (tables)."""
+    return [run, *sorted(d for d in run.iterdir() if d.is_dir())] if run.is_dir() else []
+
+
 class PhaseTimer:
     """Wall time per named phase (a phase entered twice accumulates)."""
 

@@ -52,6 +52,7 @@ from experiments.run_record import (
     fingerprint,
     flatten,
     read_json,
+    row_folders,
     source_revision,
     to_jsonable,
     utc_now,
@@ -159,11 +160,6 @@ def _check_resume(config_path: Path, plans: list[RowPlan]) -> None:
 REUSED_ROW_FILES = ("metrics_seed*.json", "predictions_seed*.npz", "training_curves.png")
 
 
-def _row_folders(run: Path) -> list[Path]:
-    """The row folders of a run folder: itself (one-row scripts) and its subfolders (tables)."""
-    return [run, *sorted(d for d in run.iterdir() if d.is_dir())] if run.is_dir() else []
-
-
 def _finished_row(p: RowPlan, options: Options) -> dict | None:
     """A finished row with p's fingerprint: p's own folder under --resume, else one of the --reuse
     run folders, whose row files are then copied into p's folder (checkpoints are not)."""
@@ -174,7 +170,7 @@ def _finished_row(p: RowPlan, options: Options) -> dict | None:
             log(f"[{p.variant.key}] already finished: reusing {own}")
             return done
     for run in options.reuse:
-        for folder in _row_folders(run):
+        for folder in row_folders(run):
             path = folder / "row_result.json"
             if folder.resolve() == p.folder.resolve() or not path.exists():
                 continue

@@ -38,9 +38,10 @@ from experiments import (
     tables,
 )
 from experiments import training as training_module
-from experiments.cli import INCOMPLETE_EXIT_CODE
+from experiments.cli import INCOMPLETE_EXIT_CODE, parse_options
 from experiments.data_prep import describe_text_source, prepare_data
 from experiments.run_record import PhaseTimer
+from experiments.runner import plan_rows
 from experiments.training import Controls, RunIncomplete, plan_epochs, train_seeds
 from vitacphys_jax import checkpoint
 from vitacphys_jax.config import model_preset, train_preset
@@ -585,3 +586,18 @@ def test_text_source_follows_the_encoders_content_not_its_folder(tmp_path):
     changed = describe_text_source("scene", copied)
     assert changed["encoder_fingerprint"]["weights_sha256"] != want
     assert describe_text_source("vlm", None)["describer"] == "vlm"
+
+    # The row fingerprint follows: the encoder's name does not enter it, its weights do.
+    def row_fingerprint(source):
+        data = types.SimpleNamespace(
+            text_dim=384,
+            manifest_sha256="m",
+            loaded=types.SimpleNamespace(flow_key="f"),
+            text_source=source,
+        )
+        options = parse_options(["--preset", "tiny"], heldout.SPEC)
+        (plan,) = plan_rows(options, heldout.rows(options), data, [0], tmp_path / "o", True)
+        return plan.fingerprint
+
+    assert row_fingerprint(default) == row_fingerprint(via_copy)
+    assert row_fingerprint(default) != row_fingerprint(changed)
