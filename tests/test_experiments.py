@@ -275,12 +275,22 @@ def test_bad_data_folder_fails_with_the_validators_messages(dataset, tmp_path):
     assert code == 1 and "does not exist" in err
 
 
-def test_table2_runs_the_three_protocols(dataset, tmp_path):
-    out = tmp_path / "table2"
-    code, stdout, err = run(table2.main, common(dataset, out, "--epochs", "1"))
+@pytest.fixture(scope="module")
+def table2_run(held, dataset, tmp_path_factory):
+    # Its held-out row has the held-out run's settings, so it is copied from there (--reuse);
+    # the other two protocols train.
+    out = tmp_path_factory.mktemp("runs") / "table2"
+    with jax.numpy_rank_promotion("raise"):
+        code, stdout, err = run(table2.main, common(dataset, out, "--reuse", str(held["out"])))
     assert code == 0, err[-2000:]
+    return {"out": out, "stdout": stdout, "stderr": err}
+
+
+def test_table2_runs_the_three_protocols(table2_run, tmp_path):
+    out, stdout = table2_run["out"], table2_run["stdout"]
     results = read(out / "results.json")
     assert [r["key"] for r in results["rows"]] == ["in_distribution", "held_out_object", "one_shot"]
+    assert [r.get("reused_from") is not None for r in results["rows"]] == [False, True, False]
     lines = [ln for ln in stdout.splitlines() if ln.startswith("| ") and "—" in ln]
     assert len(lines) == 6 and sum("— paper (Table II)" in ln for ln in lines) == 3
     assert "**" in stdout and "<ins>" in stdout  # best and second best marked
@@ -301,28 +311,38 @@ def test_table2_runs_the_three_protocols(dataset, tmp_path):
     assert "with the paper." in text  # a computed verdict for the protocol findings
 
 
-def test_single_protocol_scripts_run(dataset, tmp_path):
+def test_single_protocol_scripts_run(table2_run, dataset, tmp_path):
+    # The rows table2 trained have these scripts' settings: reused, so nothing trains here.
     for main, name in ((in_distribution.main, "in_distribution"), (one_shot.main, "one_shot")):
         out = tmp_path / name
-        code, stdout, err = run(main, common(dataset, out, "--epochs", "1"))
+        code, stdout, err = run(main, common(dataset, out, "--reuse", str(table2_run["out"])))
         assert code == 0, err[-2000:]
-        assert read(out / "results.json")["rows"][0]["protocol"] == name
+        assert "reusing it (--reuse)" in err
+        row = read(out / "results.json")["rows"][0]
+        assert row["protocol"] == name and row["reused_from"] == f"table2/{name}"
         assert "— paper (Table II)" in stdout
 
 
-def test_ablation_scripts_run_their_rows(dataset, tmp_path):
-    out = tmp_path / "modalities"
-    code, stdout, err = run(
-        ablation_modalities.main, common(dataset, out, "--epochs", "1", "--rows", "ours")
-    )
+@pytest.mark.slow
+def test_ablation_scripts_train_their_rows_and_share_ours(dataset, tmp_path):
+    first = tmp_path / "modalities"
+    # the held-out run's settings, so its compiled step is reused
+    code, stdout, err = run(ablation_modalities.main, common(dataset, first, "--rows", "ours"))
     assert code == 0, err[-2000:]
     assert "Ours — paper (Table III)" in stdout
+    # Table IV's ours is Table III's (the same settings): reused; cross entropy, a different
+    # model (three logits per class task) with its own compilation, trains.
     out = tmp_path / "losses"
-    code, stdout, err = run(
-        ablation_losses.main, common(dataset, out, "--epochs", "1", "--rows", "ours")
-    )
+    argv = common(dataset, out, "--rows", "cross_entropy,ours", "--reuse", str(first))
+    code, stdout, err = run(ablation_losses.main, argv)
     assert code == 0, err[-2000:]
-    assert "Ours — paper (Table IV)" in stdout
+    assert "Ours — paper (Table IV)" in stdout and "Cross entropy — paper (Table IV)" in stdout
+    rows = {r["key"]: r for r in read(out / "results.json")["rows"]}
+    assert rows["ours"]["reused_from"] == "modalities/ours"
+    assert "reused_from" not in rows["cross_entropy"]
+    assert rows["cross_entropy"]["head"] == "ce"
+    assert rows["cross_entropy"]["paper"]["label"] == "Cross entropy"
+    assert read(out / "config.json")["rows"]["cross_entropy"]["payload"]["model"]["head"] == "ce"
 
 
 def test_reuse_copies_a_finished_row_of_the_same_settings_instead_of_training(
@@ -351,12 +371,13 @@ def test_reuse_copies_a_finished_row_of_the_same_settings_instead_of_training(
         f"reused from earlier runs (`--reuse`): ours from `{held['out'].name}`"
         in (tmp_path / "RESULTS.md").read_text()
     )
-    # Other settings (here one epoch instead of two) are not the same row: nothing is reused.
+    # Other settings (here seeds 1 and 2 instead of 0 and 1) are not the same row: nothing is
+    # reused. (Other seeds keep the compiled step; another epoch count would compile anew.)
     out = tmp_path / "losses-1"
-    argv = common(dataset, out, "--rows", "ours", "--reuse", str(held["out"]), "--epochs", "1")
+    argv = common(dataset, out, "--rows", "ours", "--reuse", str(held["out"]), "--first-seed", "1")
     code, _, err = run(ablation_losses.main, argv)
     assert code == 0, err[-2000:]
-    assert "seeds x 1 epochs" in err and "--reuse" not in err
+    assert "seeds x 2 epochs" in err and "--reuse" not in err
     assert "reused_from" not in read(out / "ours" / "row_result.json")
 
 
@@ -399,19 +420,6 @@ def test_reuse_of_a_folder_that_holds_no_run_is_refused(dataset, tmp_path, capsy
         ablation_losses.main(common(dataset, tmp_path / "o", "--reuse", str(tmp_path / "none")))
     assert exit_info.value.code == 2
     assert "not a run folder" in capsys.readouterr().err
-
-
-@pytest.mark.slow
-def test_cross_entropy_row_trains_and_evaluates(dataset, tmp_path):
-    # A different model (three logits per class task): its own compilation, hence slow.
-    out = tmp_path / "losses"
-    code, _, err = run(
-        ablation_losses.main, common(dataset, out, "--epochs", "1", "--rows", "cross_entropy")
-    )
-    assert code == 0, err[-2000:]
-    row = read(out / "results.json")["rows"][0]
-    assert row["head"] == "ce" and row["paper"]["label"] == "Cross entropy"
-    assert read(out / "config.json")["rows"]["cross_entropy"]["payload"]["model"]["head"] == "ce"
 
 
 @pytest.mark.parametrize(

@@ -93,9 +93,9 @@ def main(out_path):
 @pytest.mark.slow
 def test_seed_sharding_over_four_devices_equals_one_device(tmp_path):
     out = tmp_path / "sharding.npz"
-    env = dict(
-        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu"
-    )
+    # the suite's XLA flags (conftest.py: no backend optimisation, for quick compiles) and 4 devices
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+    env = dict(os.environ, XLA_FLAGS=flags.strip(), JAX_PLATFORMS="cpu")
     proc = subprocess.run(
         [sys.executable, os.path.abspath(__file__), str(out)],
         env=env,
