@@ -2,8 +2,10 @@
 
 One session-scoped dataset (its flow and text caches are built by the first run and reused) and
 one module-scoped uninterrupted held-out run that the resume tests compare against. All runs use
-the same model and seed count, so the jitted steps compile once for the whole module (except the
-cross-entropy row, a different model).
+the same model, seed count and epoch count (the learning-rate schedule is part of the compiled
+step), so the jitted steps compile once per protocol for the whole module (except the
+cross-entropy row, a different model). Rows with the settings of a finished row are copied from
+it (`--reuse`) rather than trained again.
 """
 
 import contextlib
