@@ -166,13 +166,12 @@ def test_speed_settings_compute_the_same_encoder():
         )
         return jnp.sum(jnp.sin(out)), out
 
-    # jitted: one compile each is quicker than the unrolled recurrences run op by op
-    grads = {
-        m: jax.jit(jax.value_and_grad(functools.partial(loss, m), has_aux=True))
-        for m in (plain, fast)
-    }
-    (l0, out0), g0 = grads[plain](variables["params"])
-    (l1, out1), g1 = grads[fast](variables["params"])
+    def value_and_grad(model):
+        # jitted: one compile is quicker than the unrolled recurrences run op by op
+        return jax.jit(jax.value_and_grad(functools.partial(loss, model), has_aux=True))
+
+    (_, out0), g0 = value_and_grad(plain)(variables["params"])
+    (_, out1), g1 = value_and_grad(fast)(variables["params"])
     np.testing.assert_allclose(out1, out0, rtol=1e-4, atol=1e-5)
     for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g0)):
         np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-5)

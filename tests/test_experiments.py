@@ -328,7 +328,7 @@ def test_single_protocol_scripts_run(table2_run, dataset, tmp_path):
 @pytest.mark.slow
 def test_ablation_scripts_train_their_rows_and_share_ours(dataset, tmp_path):
     first = tmp_path / "modalities"
-    # the held-out run's settings, so its compiled step is reused
+    # the held-out run's settings: after the module's held-out run, no new compile
     code, stdout, err = run(ablation_modalities.main, common(dataset, first, "--rows", "ours"))
     assert code == 0, err[-2000:]
     assert "Ours — paper (Table III)" in stdout
