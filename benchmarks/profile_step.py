@@ -156,11 +156,18 @@ def main(argv=None) -> int:
     step, states, batch = setup(
         args.preset, args.seeds, args.dtype, args.batch, parse_overrides(args.set), args.seed_loop
     )
-    # The compiled program itself (calling the jitted `step` would compile it a second time),
-    # whose text maps the trace's kernels back to the model's code.
-    compiled = step.lower(states, batch).compile()
-    step = compiled
-    sources = instruction_sources(compiled.as_text())
+    if hasattr(step, "lower"):
+        # The compiled program itself (calling the jitted `step` would compile it a second
+        # time), whose text maps the trace's kernels back to the model's code.
+        compiled = step.lower(states, batch).compile()
+        step = compiled
+        sources = instruction_sources(compiled.as_text())
+    else:
+        # The serial seed loop is a Python loop over two jitted programs (the warm-up compiles
+        # them); its kernels are named by their HLO instruction only, and the wall time per
+        # step includes the host's S + 1 dispatches, which is what this loop is profiled for.
+        sources = {}
+        print("seed loop serial: kernels named by HLO instruction, without model source")
     for _ in range(args.warmup):
         states, metrics = step(states, batch)
     jax.block_until_ready((states, metrics))

@@ -44,6 +44,24 @@ class HostTables:
 
 
 @dataclasses.dataclass(frozen=True)
+class DataIdentity:
+    """What a row's training takes from its dataset, as it enters the row's fingerprint."""
+
+    manifest_sha256: str
+    flow_key: str
+    text_source: dict  # describe_text_source()
+    text_dim: int
+
+    @classmethod
+    def from_record(cls, dataset: dict) -> DataIdentity:
+        """From a run's record of its dataset (config.json's "dataset": PreparedData.describe()),
+        so that rows can be planned again without the data (experiments.combine_runs)."""
+        return cls(
+            dataset["manifest_sha256"], dataset["flow_key"], dataset["text"], dataset["text_dim"]
+        )
+
+
+@dataclasses.dataclass(frozen=True)
 class PreparedData:
     loaded: LoadedDataset  # .windows carries the text features
     host: HostTables
@@ -53,6 +71,11 @@ class PreparedData:
     text_dim: int
     text_source: dict  # describe_text_source(): describer, encoder name, what fixes the features
     generated_now: bool
+
+    def identity(self) -> DataIdentity:
+        return DataIdentity(
+            self.manifest_sha256, self.loaded.flow_key, self.text_source, self.text_dim
+        )
 
     def describe(self) -> dict:
         episodes = self.loaded.episodes

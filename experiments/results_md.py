@@ -166,6 +166,21 @@ def _run_section(run_dir: Path, results: dict, config: dict) -> list[str]:
             else "Experiment",
         )
     )
+    dataset = (
+        f"- Dataset: {ds['kind']}, {ds['episodes']} episodes of {ds['objects']} objects "
+        f"({ds['ood_objects']} in OOD pairs), {ds['windows']} windows, manifest sha256 "
+        f"`{ds['manifest_sha256'][:16]}`, text {ds['text']['describer']} + "
+        f"{ds['text']['encoder']}"
+    )
+    if results.get("combined_from"):  # rows trained as separate runs (experiments.combine_runs)
+        return lines + [
+            "",
+            f"- Combined by `{_portable(results['command'])}`; preset `{results['preset']}`; "
+            f"seeds {config['seeds']}; epochs {', '.join(map(str, epochs))}; each row's run:",
+            *("  " + _portable_json(line) for line in tables.source_lines(results)),
+            dataset,
+            "",
+        ]
     phases = ", ".join(f"{k} {v:.0f} s" for k, v in results["phases_s"].items())
     log = run_dir / "phases.json"
     invocations = read_json(log) if log.exists() else [{"total_s": results["wall_time_s"]}]
@@ -182,12 +197,7 @@ def _run_section(run_dir: Path, results: dict, config: dict) -> list[str]:
             f"- Wall time: {total:.0f} s over {len(invocations)} invocation(s); the last one "
             f"{results['wall_time_s']:.0f} s (phases: {phases})"
         ),
-        (
-            f"- Dataset: {ds['kind']}, {ds['episodes']} episodes of {ds['objects']} objects "
-            f"({ds['ood_objects']} in OOD pairs), {ds['windows']} windows, manifest sha256 "
-            f"`{ds['manifest_sha256'][:16]}`, text {ds['text']['describer']} + "
-            f"{ds['text']['encoder']}"
-        ),
+        dataset,
         f"- Finished {results['finished']}; source {src.get('commit') or 'unknown'}{dirty}",
     ]
     reused = [

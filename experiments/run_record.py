@@ -143,6 +143,14 @@ def flatten(tree: dict, prefix: str = "") -> dict:
     return out
 
 
+def payload_differences(before: dict, after: dict, limit: int = 8) -> str:
+    """The fields in which two row payloads differ, as "field: old -> new, ..." (at most
+    `limit` of them), for errors that refuse mixing rows trained with other settings."""
+    a, b = flatten(to_jsonable(before)), flatten(to_jsonable(after))
+    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    return ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in diff[:limit])
+
+
 def to_jsonable(value: Any) -> Any:
     """Dataclasses, tuples, paths and NumPy scalars/arrays as plain JSON values."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):

@@ -33,7 +33,7 @@ from pathlib import Path
 from data_pipeline.dataset_format import DatasetError
 from experiments import plots
 from experiments.cli import INCOMPLETE_EXIT_CODE, Options, ScriptSpec, base_configs, parse_options
-from experiments.data_prep import PreparedData, prepare_data
+from experiments.data_prep import DataIdentity, PreparedData, prepare_data
 from experiments.default_data import enable_compilation_cache
 from experiments.evaluation import evaluate
 from experiments.outputs import (
@@ -46,15 +46,14 @@ from experiments.outputs import (
     write_seed_outputs,
 )
 from experiments.paper_reference import reference_row
+from experiments.reuse import adopt_row, find_finished_row
 from experiments.run_record import (
     PhaseTimer,
     device_info,
     fingerprint,
-    flatten,
+    payload_differences,
     read_json,
-    row_folders,
     source_revision,
-    to_jsonable,
     utc_now,
     versions,
     write_json,
@@ -103,11 +102,13 @@ def _paper_for(variant: Variant, model: ModelConfig, train: TrainConfig) -> dict
 def plan_rows(
     options: Options,
     rows: tuple[Variant, ...],
-    data: PreparedData,
+    data: DataIdentity,
     seeds: list[int],
     out: Path,
     single: bool,
 ) -> list[RowPlan]:
+    """Each row's configs, payload and fingerprint; needs only what identifies the dataset, so
+    that finished runs can be planned again from their records (experiments.combine_runs)."""
     base_model, base_train = base_configs(options, data.text_dim)
     plans = []
     for v in rows:
@@ -123,7 +124,7 @@ def plan_rows(
             "train": dataclasses.asdict(train),
             "scan_steps": options.scan_steps,
             "dataset_manifest_sha256": data.manifest_sha256,
-            "flow_key": data.loaded.flow_key,
+            "flow_key": data.flow_key,
             # the encoder's content, not its name or folder (data_prep.describe_text_source)
             "text": {k: x for k, x in data.text_source.items() if k != "encoder"},
         }
@@ -147,17 +148,11 @@ def _check_resume(config_path: Path, plans: list[RowPlan]) -> None:
         before = old.get(p.variant.key)
         if before is None or before["fingerprint"] == p.fingerprint:
             continue
-        a, b = flatten(before["payload"]), flatten(to_jsonable(p.payload))
-        diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
         raise ValueError(
             f"--resume: row {p.variant.key!r} of {config_path.parent} was started with other "
-            f"settings ({', '.join(f'{k}: {a.get(k)!r} -> {b.get(k)!r}' for k in diff[:8])}); "
+            f"settings ({payload_differences(before['payload'], p.payload)}); "
             "resume with the original options, or start afresh with --overwrite"
         )
-
-
-# What a reused row brings along besides its row_result.json (not its checkpoints).
-REUSED_ROW_FILES = ("metrics_seed*.json", "predictions_seed*.npz", "training_curves.png")
 
 
 def _finished_row(p: RowPlan, options: Options) -> dict | None:
@@ -169,24 +164,12 @@ def _finished_row(p: RowPlan, options: Options) -> dict | None:
         if done.get("complete") and done.get("fingerprint") == p.fingerprint:
             log(f"[{p.variant.key}] already finished: reusing {own}")
             return done
-    for run in options.reuse:
-        for folder in row_folders(run):
-            path = folder / "row_result.json"
-            if folder.resolve() == p.folder.resolve() or not path.exists():
-                continue
-            done = read_json(path)
-            if not (done.get("complete") and done.get("fingerprint") == p.fingerprint):
-                continue
-            log(f"[{p.variant.key}] the same row finished in {folder}: reusing it (--reuse)")
-            p.folder.mkdir(parents=True, exist_ok=True)
-            for pattern in REUSED_ROW_FILES:
-                for f in folder.glob(pattern):
-                    shutil.copy2(f, p.folder / f.name)
-            # Named by run (and row) folder, not by path: results files travel between machines.
-            done = {**done, "reused_from": "/".join(folder.parts[len(run.parts) - 1 :])}
-            write_json(own, done)
-            return done
-    return None
+    found = find_finished_row(p.fingerprint, options.reuse, exclude=p.folder)
+    if found is None:
+        return None
+    run, folder, done = found
+    log(f"[{p.variant.key}] the same row finished in {folder}: reusing it (--reuse)")
+    return adopt_row(run, folder, done, p.folder)
 
 
 def run_row(
@@ -328,7 +311,7 @@ def run_script(
     seeds = list(range(options.first_seed, options.first_seed + options.seeds))
     single = not spec.multi_row
     try:
-        plans = plan_rows(options, rows, data, seeds, out, single)
+        plans = plan_rows(options, rows, data.identity(), seeds, out, single)
         if options.resume and config_path.exists():
             _check_resume(config_path, plans)
     except ValueError as error:

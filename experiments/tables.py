@@ -136,3 +136,19 @@ LEGEND = (
     "where it gives one). With several rows, **bold** = best, <ins>underlined</ins> = "
     "second best, ranked among ours and among the paper's rows separately."
 )
+
+
+def source_lines(results: dict) -> list[str]:
+    """A combined run's (experiments.combine_runs) sources as markdown bullets: per run, its
+    rows, command, device and wall time; then the table's rows that no run had."""
+    lines = []
+    for s in results["combined_from"]:
+        lines.append(
+            f"- Row{'s' if len(s['rows']) > 1 else ''} {', '.join(f'`{k}`' for k in s['rows'])}"
+            f" from `{s['run']}`: `{s['command']}`;"
+            f" {s['device']}; {s['wall_time_s']:.0f} s over {s['invocations']} invocation(s);"
+            f" finished {s['finished']}; source {s['source'] or 'unknown'}"
+        )
+    if results.get("rows_not_run"):
+        lines.append(f"- Not run: {', '.join(f'`{k}`' for k in results['rows_not_run'])}")
+    return lines

@@ -31,6 +31,7 @@ from data_pipeline.validate import validate_dataset
 from experiments import (
     ablation_losses,
     ablation_modalities,
+    combine_runs,
     default_data,
     heldout,
     in_distribution,
@@ -41,7 +42,7 @@ from experiments import (
 )
 from experiments import training as training_module
 from experiments.cli import INCOMPLETE_EXIT_CODE, parse_options
-from experiments.data_prep import describe_text_source, prepare_data
+from experiments.data_prep import DataIdentity, describe_text_source, prepare_data
 from experiments.run_record import PhaseTimer
 from experiments.runner import plan_rows
 from experiments.training import Controls, RunIncomplete, plan_epochs, train_seeds
@@ -325,6 +326,111 @@ def test_single_protocol_scripts_run(table2_run, dataset, tmp_path):
         assert "— paper (Table II)" in stdout
 
 
+def test_combine_runs_gathers_rows_trained_as_separate_runs(held, table2_run, dataset, tmp_path):
+    # Table II's rows as two separate runs (copied from finished rows, so nothing trains here).
+    first, second = tmp_path / "t2-held", tmp_path / "t2-rest"
+    for out, rows, source in (
+        (first, "held_out_object", held["out"]),
+        (second, "in_distribution,one_shot", table2_run["out"]),
+    ):
+        code, _, err = run(
+            table2.main, common(dataset, out, "--rows", rows, "--reuse", str(source))
+        )
+        assert code == 0, err[-2000:]
+    combined = tmp_path / "table2-combined"
+    code, stdout, err = run(combine_runs.main, ["--out", str(combined), str(first), str(second)])
+    assert code == 0, err
+    results = read(combined / "results.json")
+    whole = read(table2_run["out"] / "results.json")
+    assert [r["key"] for r in results["rows"]] == ["in_distribution", "held_out_object", "one_shot"]
+    assert [r["per_seed"] for r in results["rows"]] == [r["per_seed"] for r in whole["rows"]]
+    assert [r["fingerprint"] for r in results["rows"]] == [r["fingerprint"] for r in whole["rows"]]
+    assert results["rows_not_run"] == []
+    assert [(s["run"], s["rows"]) for s in results["combined_from"]] == [
+        ("t2-rest", ["in_distribution", "one_shot"]),
+        ("t2-held", ["held_out_object"]),
+    ]
+    for key in ("in_distribution", "held_out_object", "one_shot"):
+        assert (combined / key / "metrics_seed1.json").is_file()
+    assert not any(combined.rglob("checkpoints"))
+    assert (combined / "table.md").read_text() in stdout and "— paper (Table II)" in stdout
+    # RESULTS.md shows one table with every source run's command, and checks the findings.
+    target = tmp_path / "RESULTS.md"
+    assert results_md.main([str(combined), "--out", str(target)]) == 0
+    text = target.read_text()
+    assert (
+        "(table2-combined)" in text and "- Combined by `python -m experiments.combine_runs" in text
+    )
+    held_line = next(ln for ln in text.splitlines() if "Row `held_out_object` from `t2-held`" in ln)
+    assert (
+        held_line.startswith("  - ")
+        and "`python experiments/table2.py --data <...>/tiny" in held_line
+    )
+    assert "--rows held_out_object" in held_line
+    assert str(tmp_path) not in "\n".join(text.splitlines()[3:])  # only in the command line
+    # the protocol findings pair the combined rows (in distribution vs held out, and so on)
+    assert "- Ours, table2-combined/in_distribution (tiny, " in text
+    # Its archived record regenerates the same file.
+    kept = tmp_path / "kept.md"
+    assert (
+        results_md.main([str(combined), "--out", str(kept), "--archive", str(tmp_path / "r")]) == 0
+    )
+    assert kept.read_text().splitlines()[3:] == text.splitlines()[3:]
+
+    # A missing row stays missing, or comes from --reuse: here the held-out run of heldout.py.
+    code, _, err = run(combine_runs.main, ["--out", str(tmp_path / "c2"), str(second)])
+    assert code == 0, err
+    assert read(tmp_path / "c2" / "results.json")["rows_not_run"] == ["held_out_object"]
+    assert "- Not run: `held_out_object`" in (tmp_path / "c2" / "table.md").read_text()
+    argv = ["--out", str(tmp_path / "c3"), str(second), "--reuse", str(held["out"])]
+    assert run(combine_runs.main, argv)[0] == 0
+    rows = {r["key"]: r for r in read(tmp_path / "c3" / "results.json")["rows"]}
+    assert rows["held_out_object"]["reused_from"] == held["out"].name
+    assert rows["held_out_object"]["paper"]["table"] == "Table II"
+
+    # Refused: an existing --out, a run of another script, an unfinished run, other settings.
+    code, _, err = run(combine_runs.main, ["--out", str(tmp_path / "c2"), str(second)])
+    assert code == 2 and "already holds a run" in err
+    code, _, err = run(
+        combine_runs.main, ["--out", str(tmp_path / "c4"), str(first), str(held["out"])]
+    )
+    assert code == 2 and "a run of heldout.py, not of table2.py" in err
+    unfinished = tmp_path / "unfinished"
+    shutil.copytree(first, unfinished)
+    record = read(unfinished / "results.json")
+    (unfinished / "results.json").write_text(json.dumps({**record, "complete": False}))
+    code, _, err = run(combine_runs.main, ["--out", str(tmp_path / "c5"), str(unfinished)])
+    assert code == 2 and f"{unfinished}: run incomplete" in err
+    other = tmp_path / "t2-seeds"  # seeds 1 and 2: the same compiled step, other training
+    code, _, err = run(
+        table2.main, common(dataset, other, "--rows", "one_shot", "--first-seed", "1")
+    )
+    assert code == 0, err[-2000:]
+    code, _, err = run(combine_runs.main, ["--out", str(tmp_path / "c6"), str(first), str(other)])
+    assert code == 2 and f"{other}: row 'one_shot' was trained with other settings" in err
+    assert "seeds: [0, 1] -> [1, 2]" in err
+    assert not (tmp_path / "c6").exists()
+
+
+def test_training_argv_drops_only_where_and_how_long_a_run_went():
+    argv = [
+        "--rows",
+        "ours",
+        "--out=/x",
+        "--data",
+        "d",
+        "--resume",
+        "--time-budget-s",
+        "9",
+        "--reuse",
+        "r",
+        "--seeds",
+        "3",
+        "--overwrite",
+    ]
+    assert combine_runs.training_argv(argv) == ["--data", "d", "--seeds", "3"]
+
+
 @pytest.mark.slow
 def test_ablation_scripts_train_their_rows_and_share_ours(dataset, tmp_path):
     first = tmp_path / "modalities"
@@ -599,12 +705,7 @@ def test_text_source_follows_the_encoders_content_not_its_folder(tmp_path):
 
     # The row fingerprint follows: the encoder's name does not enter it, its weights do.
     def row_fingerprint(source):
-        data = types.SimpleNamespace(
-            text_dim=384,
-            manifest_sha256="m",
-            loaded=types.SimpleNamespace(flow_key="f"),
-            text_source=source,
-        )
+        data = DataIdentity(manifest_sha256="m", flow_key="f", text_source=source, text_dim=384)
         options = parse_options(["--preset", "tiny"], heldout.SPEC)
         (plan,) = plan_rows(options, heldout.rows(options), data, [0], tmp_path / "o", True)
         return plan.fingerprint

@@ -1,10 +1,12 @@
 """benchmarks/profile_step.py: the trace's kernels are named back to the model's code."""
 
+import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
+import profile_step  # noqa: E402
 from profile_step import instruction_sources, summarise  # noqa: E402
 
 HLO = """
@@ -51,3 +53,14 @@ def test_summary_names_a_kernel_by_itself_or_by_the_instruction_that_launched_it
     assert top["input_reduce_select_fusion_16"]["source"].endswith("BatchNorm_0/reduce_sum")
     assert top["sm90_xmma_fprop_implicit_gemm"]["source"].endswith("Stem_0/conv_general_dilated")
     assert stream["classes_ms_per_step"] == {"reduction": 1.5, "convolution": 0.5}
+
+
+def test_the_serial_seed_loop_is_profiled_too(tmp_path, capsys):
+    # The serial loop is a Python loop over two jitted programs, not one program to lower.
+    out = tmp_path / "summary.json"
+    argv = ["--preset", "tiny", "--seeds", "2", "--seed-loop", "serial", "--steps", "1"]
+    assert profile_step.main([*argv, "--warmup", "1", "--top", "2", "--json", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["wall_ms_per_step"] > 0 and summary["threads"]
+    assert summary["config"]["seed_loop"] == "serial"
+    assert "without model source" in capsys.readouterr().out

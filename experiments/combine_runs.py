@@ -1,0 +1,270 @@
+"""Gather the rows of one table, trained as separate runs, into one run folder.
+
+    python -m experiments.combine_runs --out runs/ablation_modalities-paper \\
+        runs/abl-ours runs/abl-no_flow runs/abl-no_text [--reuse runs/heldout-paper]
+
+The rows of a multi-row script (Tables II, III, IV) may train as separate processes at once
+(`--rows KEY --out DIR` each, for example several on one GPU). This writes the folder that the
+script would have written had it run those rows itself: one results.json, config.json and
+table.md in the paper's layout, and each row's per-seed files (not its checkpoints), for
+`experiments.results_md`. Nothing is trained and the dataset is not read: the table's rows are
+planned again from the first run's recorded options and dataset (`runner.plan_rows`), and a row
+is taken only where its fingerprint is the planned one, so runs made with other settings, seeds
+or another dataset are refused with the fields that differ. `--reuse` folders may hold runs of
+other scripts whose rows are the same training (the full model's row of Table III is Table IV's
+"ours"), as with the scripts' own `--reuse`. Rows found nowhere are listed as not run.
+
+Exit codes: 0 written; 2 refused (the message names the run folder and what is wrong).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shlex
+import shutil
+import sys
+from pathlib import Path
+
+from experiments import ablation_losses, ablation_modalities, table2, tables
+from experiments.cli import Options, parse_options
+from experiments.data_prep import DataIdentity
+from experiments.outputs import remove_run
+from experiments.reuse import adopt_row, find_finished_row
+from experiments.run_record import (
+    payload_differences,
+    read_json,
+    source_revision,
+    utc_now,
+    versions,
+    write_json,
+    write_text,
+)
+from experiments.runner import plan_rows
+
+MULTI_ROW_SCRIPTS = {m.SPEC.name: m for m in (table2, ablation_modalities, ablation_losses)}
+# Options that say where and how long a run went, not what it trained.
+_RUN_ONLY = {
+    "--rows": 1,
+    "--out": 1,
+    "--reuse": 1,
+    "--time-budget-s": 1,
+    "--resume": 0,
+    "--overwrite": 0,
+}
+
+
+class CombineError(ValueError):
+    """A run folder that cannot be combined; the message names it and says why."""
+
+
+def _read_finished(run: Path) -> tuple[dict, dict]:
+    for name in ("config.json", "results.json"):
+        if not (run / name).is_file():
+            raise CombineError(f"{run}: no {name} (not a run folder, or stopped before any row)")
+    config, results = read_json(run / "config.json"), read_json(run / "results.json")
+    if not results.get("complete"):
+        raise CombineError(f"{run}: run incomplete ({results.get('note')}); finish it first")
+    return config, results
+
+
+def training_argv(argv: list[str]) -> list[str]:
+    """A run's recorded arguments without those that only say where and how long it ran."""
+    out, skip = [], 0
+    for word in argv:
+        if skip:
+            skip -= 1
+            continue
+        name = word.split("=", 1)[0]
+        if name in _RUN_ONLY:
+            skip = 0 if "=" in word else _RUN_ONLY[name]
+            continue
+        out.append(word)
+    return out
+
+
+def _recorded_options(config: dict, spec, out: Path) -> Options:
+    options = parse_options(training_argv(config["argv"]) + ["--out", str(out)], spec)
+    return dataclasses.replace(options, rows=None)
+
+
+def _source_entry(run: Path, keys: list[str]) -> dict:
+    config, results = read_json(run / "config.json"), read_json(run / "results.json")
+    phases = run / "phases.json"
+    invocations = read_json(phases) if phases.exists() else [{"total_s": results["wall_time_s"]}]
+    return {
+        "run": run.name,
+        "rows": keys,
+        "script": results["script"],
+        "command": results["command"],
+        "device": results["device"]["label"],
+        "wall_time_s": sum(i["total_s"] for i in invocations),
+        "invocations": len(invocations),
+        "finished": results["finished"],
+        "source": config.get("source", {}).get("commit"),
+    }
+
+
+def combine(
+    runs: list[Path], out: Path, reuse: list[Path] = (), argv: list[str] = (), overwrite=False
+) -> dict:
+    """Write the combined run folder `out`; returns its results.json. Raises CombineError.
+
+    argv: the command-line arguments, recorded in config.json and results.json.
+    """
+    if not runs:
+        raise CombineError("no run folder given")
+    if out.resolve() in {r.resolve() for r in (*runs, *reuse)}:
+        raise CombineError(f"{out}: --out must be a new folder, not one of the runs combined")
+    command = shlex.join(["python", "-m", "experiments.combine_runs", *argv])
+    records = [(run, *_read_finished(run)) for run in runs]
+    script = records[0][1]["script"]
+    module = MULTI_ROW_SCRIPTS.get(script)
+    if module is None:
+        raise CombineError(
+            f"{runs[0]}: a run of {script}.py, which has one row; combine runs of "
+            f"{', '.join(sorted(MULTI_ROW_SCRIPTS))}"
+        )
+    for run, config, _ in records[1:]:
+        if config["script"] != script:
+            raise CombineError(
+                f"{run}: a run of {config['script']}.py, not of {script}.py (pass runs of other "
+                "scripts with --reuse)"
+            )
+    first = records[0][1]
+    options = _recorded_options(first, module.SPEC, out)
+    seeds = first["seeds"]
+    plans = plan_rows(
+        options,
+        module.rows(options),
+        DataIdentity.from_record(first["dataset"]),
+        seeds,
+        out,
+        single=False,
+    )
+    by_key = {p.variant.key: p for p in plans}
+    for run, config, _ in records:
+        for key, recorded in config["rows"].items():
+            plan = by_key.get(key)
+            if plan is None:
+                raise CombineError(f"{run}: row {key!r} is not a row of {script}.py")
+            if recorded["fingerprint"] != plan.fingerprint:
+                raise CombineError(
+                    f"{run}: row {key!r} was trained with other settings than {runs[0]}'s rows ("
+                    f"{payload_differences(plan.payload, recorded['payload'])})"
+                )
+    if (out / "config.json").exists():
+        if not overwrite:
+            raise CombineError(f"{out}: already holds a run; pass --overwrite to replace it")
+        remove_run(out)
+    rows, not_run, origins = [], [], {}
+    for p in plans:
+        found = find_finished_row(p.fingerprint, runs) or find_finished_row(p.fingerprint, reuse)
+        if found is None:
+            not_run.append(p.variant.key)
+            continue
+        run, folder, done = found
+        done = adopt_row(run, folder, done, p.folder)
+        # As the runner does for a reused row: this table's names and paper reference.
+        rows.append({**done, "key": p.variant.key, "label": p.variant.label, "paper": p.paper})
+        origins.setdefault(run, []).append(p.variant.key)
+    sources = [_source_entry(run, keys) for run, keys in origins.items()]
+    devices = sorted({s["device"] for s in sources})
+    device = records[0][2]["device"] if len(devices) == 1 else {"label": "; ".join(devices)}
+    found_keys = {r["key"] for r in rows}
+    write_json(
+        out / "config.json",
+        {
+            "script": script,
+            "argv": list(argv),
+            "combined": True,
+            "options": options,
+            "dataset": first["dataset"],
+            "seeds": seeds,
+            "device": device,
+            "versions": versions(),
+            "source": source_revision(),
+            "created": utc_now(),
+            "rows": {
+                p.variant.key: {
+                    "label": p.variant.label,
+                    "payload": p.payload,
+                    "fingerprint": p.fingerprint,
+                }
+                for p in plans
+                if p.variant.key in found_keys
+            },
+            "combined_from": sources,
+        },
+    )
+    results = {
+        "script": script,
+        "title": module.SPEC.description,
+        "complete": True,
+        "note": None,
+        "command": command,
+        "preset": records[0][2]["preset"],
+        "device": device,
+        "dataset": records[0][2]["dataset"],
+        "rows": rows,
+        "rows_not_run": not_run,
+        "combined_from": sources,
+        "phases_s": {},
+        "wall_time_s": sum(s["wall_time_s"] for s in sources),
+        "finished": utc_now(),
+    }
+    write_json(out / "results.json", results)
+    figure = runs[0] / "label_distributions.png"
+    if figure.exists():
+        shutil.copy2(figure, out / "label_distributions.png")
+    write_text(out / "table.md", table_markdown(results))
+    return results
+
+
+def table_markdown(results: dict) -> str:
+    ds = results["dataset"]
+    first = "Setting" if results["script"] == "table2" else "Experiment"
+    return "\n".join(
+        [
+            f"## {results['title']}",
+            "",
+            tables.markdown_table(tables.lines_for(results["rows"]), first),
+            "",
+            tables.LEGEND,
+            "",
+            f"Combined by `{results['command']}` from runs of {results['preset']} preset rows "
+            f"on the dataset {ds['dir']} (manifest sha256 {ds['manifest_sha256'][:12]}):",
+            "",
+            *tables.source_lines(results),
+            "",
+        ]
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m experiments.combine_runs", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("runs", nargs="+", type=Path, help="finished runs of one table's script")
+    parser.add_argument("--out", type=Path, required=True, help="the combined run folder")
+    parser.add_argument(
+        "--reuse",
+        type=Path,
+        action="append",
+        default=[],
+        help="run folders (of any script) whose rows of the same settings may fill missing rows",
+    )
+    parser.add_argument("--overwrite", action="store_true", help="replace --out if it holds a run")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parser.parse_args(argv)
+    try:
+        results = combine(args.runs, args.out, args.reuse, argv, args.overwrite)
+    except CombineError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(table_markdown(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
