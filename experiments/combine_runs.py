@@ -29,14 +29,12 @@ from pathlib import Path
 from experiments import ablation_losses, ablation_modalities, table2, tables
 from experiments.cli import Options, parse_options
 from experiments.data_prep import DataIdentity
-from experiments.outputs import remove_run
+from experiments.outputs import remove_run, run_config, table_head
 from experiments.reuse import adopt_row, find_finished_row
 from experiments.run_record import (
     payload_differences,
     read_json,
-    source_revision,
     utc_now,
-    versions,
     write_json,
     write_text,
 )
@@ -172,31 +170,9 @@ def combine(
     devices = sorted({s["device"] for s in sources})
     device = records[0][2]["device"] if len(devices) == 1 else {"label": "; ".join(devices)}
     found_keys = {r["key"] for r in rows}
-    write_json(
-        out / "config.json",
-        {
-            "script": script,
-            "argv": list(argv),
-            "combined": True,
-            "options": options,
-            "dataset": first["dataset"],
-            "seeds": seeds,
-            "device": device,
-            "versions": versions(),
-            "source": source_revision(),
-            "created": utc_now(),
-            "rows": {
-                p.variant.key: {
-                    "label": p.variant.label,
-                    "payload": p.payload,
-                    "fingerprint": p.fingerprint,
-                }
-                for p in plans
-                if p.variant.key in found_keys
-            },
-            "combined_from": sources,
-        },
-    )
+    done_plans = [p for p in plans if p.variant.key in found_keys]
+    config = run_config(script, argv, options, first["dataset"], seeds, device, done_plans)
+    write_json(out / "config.json", {**config, "combined": True, "combined_from": sources})
     results = {
         "script": script,
         "title": module.SPEC.description,
@@ -223,15 +199,9 @@ def combine(
 
 def table_markdown(results: dict) -> str:
     ds = results["dataset"]
-    first = "Setting" if results["script"] == "table2" else "Experiment"
     return "\n".join(
         [
-            f"## {results['title']}",
-            "",
-            tables.markdown_table(tables.lines_for(results["rows"]), first),
-            "",
-            tables.LEGEND,
-            "",
+            *table_head(results["title"], results["script"], results["rows"]),
             f"Combined by `{results['command']}` from runs of {results['preset']} preset rows "
             f"on the dataset {ds['dir']} (manifest sha256 {ds['manifest_sha256'][:12]}):",
             "",

@@ -12,7 +12,14 @@ from pathlib import Path
 import numpy as np
 
 from experiments import tables
-from experiments.run_record import PhaseTimer, read_json, utc_now, write_json
+from experiments.run_record import (
+    PhaseTimer,
+    read_json,
+    source_revision,
+    utc_now,
+    versions,
+    write_json,
+)
 from vitacphys_jax.metrics import aggregate_seeds
 
 RUN_FILES = ("config.json", "results.json", "table.md", "phases.json", "label_distributions.png")
@@ -99,6 +106,36 @@ def write_seed_outputs(
         tmp.replace(folder / f"predictions_seed{seed}.npz")
 
 
+def run_config(script, argv, options, dataset, seeds, device, plans) -> dict:
+    """config.json of a run folder: what ran, on what, and each row's configs and fingerprint."""
+    return {
+        "script": script,
+        "argv": list(argv),
+        "options": options,
+        "dataset": dataset,
+        "seeds": seeds,
+        "device": device,
+        "versions": versions(),
+        "source": source_revision(),
+        "created": utc_now(),
+        "rows": {
+            p.variant.key: {
+                "label": p.variant.label,
+                "payload": p.payload,
+                "fingerprint": p.fingerprint,
+            }
+            for p in plans
+        },
+    }
+
+
+def table_head(title: str, script: str, rows: list[dict]) -> list[str]:
+    """A run's table in the paper's layout under its title, then the legend."""
+    first = "Setting" if script in SETTING_SCRIPTS else "Experiment"
+    table = tables.markdown_table(tables.lines_for(rows), first)
+    return [f"## {title}", "", table, "", tables.LEGEND, ""]
+
+
 def results_summary(spec, options, data, rows_done, timer, complete, device, note=None) -> dict:
     return {
         "script": spec.name,
@@ -118,7 +155,6 @@ def results_summary(spec, options, data, rows_done, timer, complete, device, not
 
 def table_markdown(spec, results: dict) -> str:
     """The run's table in the paper's layout, legend, command, device, wall time and dataset."""
-    first = "Setting" if spec.name in SETTING_SCRIPTS else "Experiment"
     ds = results["dataset"]
     wall = f"{results['wall_time_s']:.0f} s"
     if results.get("invocations", 1) > 1:  # resumed: the time of every invocation counts
@@ -128,12 +164,7 @@ def table_markdown(spec, results: dict) -> str:
         )
     return "\n".join(
         [
-            f"## {spec.description}",
-            "",
-            tables.markdown_table(tables.lines_for(results["rows"]), first),
-            "",
-            tables.LEGEND,
-            "",
+            *table_head(spec.description, spec.name, results["rows"]),
             f"Command: `{results['command']}`  ",
             (
                 f"Preset: {results['preset']}; device: "

@@ -41,6 +41,7 @@ from experiments.outputs import (
     remove_run,
     results_summary,
     row_result,
+    run_config,
     summary_text,
     table_markdown,
     write_seed_outputs,
@@ -53,9 +54,7 @@ from experiments.run_record import (
     fingerprint,
     payload_differences,
     read_json,
-    source_revision,
     utc_now,
-    versions,
     write_json,
     write_text,
 )
@@ -318,25 +317,7 @@ def run_script(
         log(f"error: {error}")
         return 2
     device = device_info()
-    config = {
-        "script": spec.name,
-        "argv": list(options.argv),
-        "options": options,
-        "dataset": data.describe(),
-        "seeds": seeds,
-        "device": device,
-        "versions": versions(),
-        "source": source_revision(),
-        "created": utc_now(),
-        "rows": {
-            p.variant.key: {
-                "label": p.variant.label,
-                "payload": p.payload,
-                "fingerprint": p.fingerprint,
-            }
-            for p in plans
-        },
-    }
+    config = run_config(spec.name, options.argv, options, data.describe(), seeds, device, plans)
     if options.resume and config_path.exists():
         old = read_json(config_path)
         config["created"] = old.get("created", config["created"])
