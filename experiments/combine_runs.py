@@ -86,8 +86,7 @@ def _recorded_options(config: dict, spec, out: Path) -> Options:
     return dataclasses.replace(options, rows=None)
 
 
-def _source_entry(run: Path, keys: list[str]) -> dict:
-    config, results = read_json(run / "config.json"), read_json(run / "results.json")
+def _source_entry(run: Path, keys: list[str], config: dict, results: dict) -> dict:
     phases = run / "phases.json"
     invocations = read_json(phases) if phases.exists() else [{"total_s": results["wall_time_s"]}]
     return {
@@ -166,7 +165,15 @@ def combine(
         # As the runner does for a reused row: this table's names and paper reference.
         rows.append({**done, "key": p.variant.key, "label": p.variant.label, "paper": p.paper})
         origins.setdefault(run, []).append(p.variant.key)
-    sources = [_source_entry(run, keys) for run, keys in origins.items()]
+    # The combined runs' records are read already; a --reuse run's only when a row comes from it.
+    known = {run: (config, results) for run, config, results in records}
+    sources = []
+    for run, keys in origins.items():
+        config, results = known.get(run) or (
+            read_json(run / "config.json"),
+            read_json(run / "results.json"),
+        )
+        sources.append(_source_entry(run, keys, config, results))
     devices = sorted({s["device"] for s in sources})
     device = records[0][2]["device"] if len(devices) == 1 else {"label": "; ".join(devices)}
     found_keys = {r["key"] for r in rows}
@@ -184,9 +191,7 @@ def combine(
         "dataset": records[0][2]["dataset"],
         "rows": rows,
         "rows_not_run": not_run,
-        "combined_from": sources,
-        "phases_s": {},
-        "wall_time_s": sum(s["wall_time_s"] for s in sources),
+        "combined_from": sources,  # each source's own wall time: they may have run at once
         "finished": utc_now(),
     }
     write_json(out / "results.json", results)

@@ -23,12 +23,11 @@ def find_finished_row(
     """The first finished row with this fingerprint among the row folders of `runs`, as
     (run folder, row folder, its row_result.json); None when there is none. `exclude` (a row
     folder) is skipped: a row never reuses itself."""
+    skip = exclude.resolve() if exclude is not None else None
     for run in runs:
         for folder in row_folders(run):
             path = folder / "row_result.json"
-            if exclude is not None and folder.resolve() == exclude.resolve():
-                continue
-            if not path.exists():
+            if folder.resolve() == skip or not path.exists():
                 continue
             done = read_json(path)
             if done.get("complete") and done.get("fingerprint") == fingerprint:
