@@ -17,10 +17,9 @@ from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
-import tokenizers
 
 from vitacphys_jax.text.features import NUM_TOKENS, text_features
-from vitacphys_jax.text.tokenizer import load_tokenizer, tokenize
+from vitacphys_jax.text.tokenizer import Tokenizer, load_tokenizer, tokenize
 from vitacphys_jax.text.weights import (
     SentenceTransformerSpec,
     default_encoder_dir,
@@ -38,14 +37,14 @@ class TextEncoder:
       name: short identifier used in cache folder names (e.g. ``all-MiniLM-L6-v2``).
       spec: what the folder computes (architecture, pooling, normalisation, truncation).
       params: `BertEncoder` parameters (float32 arrays).
-      tokenizer: a ``tokenizers.Tokenizer``; `tokenize` sets its truncation per call.
+      tokenizer: from `load_tokenizer`; `tokenize` sets its truncation per call.
       num_tokens: word-level slots in F_text (256 in the paper).
     """
 
     name: str
     spec: SentenceTransformerSpec
     params: Any
-    tokenizer: tokenizers.Tokenizer
+    tokenizer: Tokenizer
     num_tokens: int = NUM_TOKENS
 
     def __post_init__(self):

@@ -14,12 +14,20 @@ from collections.abc import Sequence
 import numpy as np
 import tokenizers
 
+# tokenizers 1.0 split the editable `Tokenizer` from the `CompiledTokenizer` that encodes, and
+# takes truncation per call; 0.x encodes with the `Tokenizer` itself and keeps truncation as state.
+_COMPILES = hasattr(tokenizers, "CompiledTokenizer")
+Tokenizer = tokenizers.CompiledTokenizer if _COMPILES else tokenizers.Tokenizer
 
-def load_tokenizer(transformer_dir: str | pathlib.Path) -> tokenizers.Tokenizer:
+_BERT_SPECIALS = ("[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]")
+
+
+def load_tokenizer(transformer_dir: str | pathlib.Path) -> Tokenizer:
     """The folder's ``tokenizer.json``; or, for older folders, a BERT WordPiece from ``vocab.txt``.
 
-    The returned tokenizer has truncation and padding switched off: `tokenize` sets both per call,
-    so the folder's own defaults (all-MiniLM-L6-v2 ships a fixed 128) never leak in.
+    The returned tokenizer has truncation and padding switched off: `tokenize` sets truncation per
+    call, so the folder's own defaults (all-MiniLM-L6-v2 ships a fixed 128) never leak in. Works
+    with tokenizers 0.19 and later, 1.x included; both give the same ids.
     """
     transformer_dir = pathlib.Path(transformer_dir)
     path = transformer_dir / "tokenizer.json"
@@ -32,30 +40,66 @@ def load_tokenizer(transformer_dir: str | pathlib.Path) -> tokenizers.Tokenizer:
             lowercase = bool(
                 json.loads(cfg_path.read_text(encoding="utf-8")).get("do_lower_case", True)
             )
-        tok = _wordpiece_from_vocab(transformer_dir / "vocab.txt", lowercase)
+        tok = tokenizers.Tokenizer.from_str(
+            json.dumps(_bert_tokenizer_json(transformer_dir / "vocab.txt", lowercase))
+        )
     else:
         raise FileNotFoundError(
             f"{transformer_dir}: neither tokenizer.json nor vocab.txt found (needed to tokenise)"
         )
+    if _COMPILES:
+        tok.truncation = None
+        tok.padding = None
+        return tok.compile()
     tok.no_truncation()
     tok.no_padding()
     return tok
 
 
-def _wordpiece_from_vocab(vocab: pathlib.Path, lowercase: bool) -> tokenizers.Tokenizer:
-    # The same pipeline Hugging Face's BertTokenizerFast builds from a vocab file.
-    tok = tokenizers.Tokenizer(tokenizers.models.WordPiece.from_file(str(vocab), unk_token="[UNK]"))
-    tok.normalizer = tokenizers.normalizers.BertNormalizer(lowercase=lowercase)
-    tok.pre_tokenizer = tokenizers.pre_tokenizers.BertPreTokenizer()
-    cls_id, sep_id = tok.token_to_id("[CLS]"), tok.token_to_id("[SEP]")
-    if cls_id is None or sep_id is None:
-        raise ValueError(f"{vocab}: vocabulary lacks [CLS] or [SEP]")
-    tok.post_processor = tokenizers.processors.BertProcessing(("[SEP]", sep_id), ("[CLS]", cls_id))
-    tok.decoder = tokenizers.decoders.WordPiece()
-    return tok
+def _bert_tokenizer_json(vocab_path: pathlib.Path, lowercase: bool) -> dict:
+    """The pipeline Hugging Face's BertTokenizerFast builds from a vocab file, as the serialised
+    form every tokenizers version reads (their Python builders differ between 0.x and 1.x)."""
+    tokens = vocab_path.read_text(encoding="utf-8").splitlines()
+    vocab = {}
+    for i, token in enumerate(tokens):
+        vocab.setdefault(token, i)  # a repeated line keeps its first id, as BERT's loader does
+    missing = [t for t in ("[CLS]", "[SEP]") if t not in vocab]
+    if missing:
+        raise ValueError(f"{vocab_path}: vocabulary lacks {' and '.join(missing)}")
+
+    def special(token: str) -> dict:
+        return {"SpecialToken": {"id": token, "type_id": 0}}
+
+    return {
+        "version": "1.0",
+        "truncation": None,
+        "padding": None,
+        "added_tokens": [
+            {"id": vocab[t], "content": t, "special": True, "single_word": False,
+             "lstrip": False, "rstrip": False, "normalized": False}
+            for t in _BERT_SPECIALS if t in vocab
+        ],
+        "normalizer": {"type": "BertNormalizer", "clean_text": True,
+                       "handle_chinese_chars": True, "strip_accents": None,
+                       "lowercase": lowercase},
+        "pre_tokenizer": {"type": "BertPreTokenizer"},
+        "post_processor": {
+            "type": "TemplateProcessing",
+            "single": [special("[CLS]"), {"Sequence": {"id": "A", "type_id": 0}}, special("[SEP]")],
+            "pair": [special("[CLS]"), {"Sequence": {"id": "A", "type_id": 0}}, special("[SEP]"),
+                     {"Sequence": {"id": "B", "type_id": 1}},
+                     {"SpecialToken": {"id": "[SEP]", "type_id": 1}}],
+            "special_tokens": {
+                t: {"id": t, "ids": [vocab[t]], "tokens": [t]} for t in ("[CLS]", "[SEP]")
+            },
+        },
+        "decoder": {"type": "WordPiece", "prefix": "##", "cleanup": True},
+        "model": {"type": "WordPiece", "unk_token": "[UNK]", "continuing_subword_prefix": "##",
+                  "max_input_chars_per_word": 100, "vocab": vocab},
+    }
 
 
-def pad_id(tok: tokenizers.Tokenizer) -> int:
+def pad_id(tok: Tokenizer) -> int:
     """Id of the [PAD] token (0 in every BERT vocabulary we know, but read it, do not assume)."""
     for token in ("[PAD]", "<pad>"):
         tid = tok.token_to_id(token)
@@ -64,8 +108,19 @@ def pad_id(tok: tokenizers.Tokenizer) -> int:
     return 0
 
 
+def _encode_batch(tok: Tokenizer, texts: list[str], max_tokens: int) -> list:
+    if _COMPILES:
+        return tok.encode_batch(texts, truncation=tokenizers.Truncation(max_length=max_tokens))
+    # 0.x keeps truncation as the tokenizer's own state; set it for this call only.
+    tok.enable_truncation(max_length=max_tokens)
+    try:
+        return tok.encode_batch(texts)
+    finally:
+        tok.no_truncation()
+
+
 def tokenize(
-    tok: tokenizers.Tokenizer,
+    tok: Tokenizer,
     texts: Sequence[str],
     *,
     seq_len: int,
@@ -97,12 +152,7 @@ def tokenize(
     type_NxL = np.zeros((n, seq_len), np.int32)
     if n == 0:
         return ids_NxL, mask_NxL, type_NxL
-    # tokenizers mutates its own truncation state; set it for this call only.
-    tok.enable_truncation(max_length=max_tokens)
-    try:
-        encodings = tok.encode_batch(prepared)
-    finally:
-        tok.no_truncation()
+    encodings = _encode_batch(tok, prepared, max_tokens)
     for i, enc in enumerate(encodings):
         length = len(enc.ids)
         ids_NxL[i, :length] = enc.ids
