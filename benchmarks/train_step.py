@@ -60,9 +60,8 @@ _COPY = re.compile(r"^\s*(?:ROOT )?%?\S+ = (\w+)\[([\d,]*)\]\S* copy\(", re.M)
 def _serial_copied_gb(step, states, batch_1, num_seeds: int) -> float:
     """`_copied_gb` of one serial-loop step (batch_1: one step's (S, B, ...) batch): S calls of
     its gradient program and one of its update program."""
-    seed_batch = jax.tree.map(lambda x: x[0], batch_1)
-    gradient = step.one_seed.lower(states, np.int32(0), seed_batch)
-    phase = jax.eval_shape(step.one_seed, states, np.int32(0), seed_batch)
+    gradient = step.one_seed.lower(states, np.int32(0), batch_1)
+    phase = jax.eval_shape(step.one_seed, states, np.int32(0), batch_1)
     update = step.update.lower(states, *[phase] * num_seeds)
     return num_seeds * _copied_gb(gradient.compile()) + _copied_gb(update.compile())
 

@@ -373,7 +373,8 @@ def resolve_seed_loop(seed_loop: str, mesh) -> str:
     vmapped optimiser update (training; see `_serial_train_step`), or S calls of one single-seed
     program (evaluation); compiled once for all seeds, one device only. It needs the least
     memory (paper preset, S = 3, one H100: 6.1 GiB against 12.8 unrolled) but ran 42% slower
-    per seed-window than S = 1 there, where the unrolled step ran 5% faster (BENCHMARKS.md).
+    per seed-window than S = 1 there, where the unrolled step ran 5% faster: on the GPU each
+    single-seed call costs the host more time to launch than the GPU spends on it (BENCHMARKS.md).
     """
     if seed_loop not in SEED_LOOPS:
         raise ValueError(f"seed_loop must be one of {SEED_LOOPS}, got {seed_loop!r}")
@@ -385,8 +386,8 @@ def resolve_seed_loop(seed_loop: str, mesh) -> str:
 
 
 def _of_seed(args: tuple, in_axes: tuple, i) -> list:
-    """Seed i's slice of every argument with a seed axis (in_axes 0); the others as they are.
-    `i` is any index of that axis, e.g. `np.s_[:, k]` for step k of every seed."""
+    """Seed i's slice of every argument with a seed axis (in_axes 0); the others as they are
+    (inside a traced function: the unrolled loops)."""
     return [a if ax is None else jax.tree.map(lambda x: x[i], a) for a, ax in zip(args, in_axes)]
 
 
@@ -412,35 +413,48 @@ def _stacked_update(update: Callable) -> Callable:
     return update_all
 
 
-def _one_seed_program(fn: Callable, num_inputs: int, mesh) -> Callable:
-    """jit of `fn(seed i's slice of the stacked state, *inputs)` as `program(states, i, *inputs)`.
+def _one_seed_program(fn: Callable, in_axes: tuple, mesh, stepped: bool = False) -> Callable:
+    """jit of `fn(seed i's slice of the stacked state, *seed i's inputs)` as
+    `program(states, i, *inputs)`, or `program(states, i, k, *inputs)` (stepped) for step k of
+    inputs laid out (S, K, ...).
 
-    The seed index is an argument, so one compilation serves every seed. Nothing is donated: the
-    program only reads the state.
+    The inputs go in whole and are indexed inside the program, as the state is: slicing them on
+    the host instead costs a dispatch per input leaf and seed (the paper preset's 3-seed serial
+    step on one H200 spent 29 ms of its 162 there; BENCHMARKS.md). The indices are arguments, so
+    one compilation serves every seed and step. Nothing is donated: the program only reads.
+    in_axes: per input, 0 (a seed axis) or None (shared).
     """
     seeds, replicated = seed_sharding(mesh), replicated_sharding(mesh)
 
-    def one_seed(states, i, *inputs):
-        state = jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), states)
-        return fn(state, *inputs)
+    def index(tree, j):
+        return jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, j, keepdims=False), tree)
 
+    def one_seed(states, i, *rest):
+        k, inputs = (rest[0], rest[1:]) if stepped else (None, rest)
+        per_seed = []
+        for a, ax in zip(inputs, in_axes):
+            if ax is not None:
+                a = index(a, i) if k is None else index(index(a, i), k)
+            per_seed.append(a)
+        return fn(index(states, i), *per_seed)
+
+    input_shardings = tuple(replicated if ax is None else seeds for ax in in_axes)
     return jax.jit(
         one_seed,
-        in_shardings=(seeds, replicated) + (replicated,) * num_inputs,
+        in_shardings=(seeds, replicated) + (replicated,) * stepped + input_shardings,
         out_shardings=replicated,
     )
 
 
 def _serial_over_seeds(fn: Callable, num_seeds: int, in_axes: tuple, mesh):
     """`fn` (not updating the state: evaluation) over a leading seed axis as S calls of one
-    jitted single-seed program. in_axes: of the inputs after the state (0: sliced per seed on
-    the way in, None: shared). Outputs are stacked to (S, ...); the program is `.one_seed`."""
-    program = _one_seed_program(fn, len(in_axes), mesh)
+    jitted single-seed program. in_axes: of the inputs after the state (0: indexed per seed
+    inside the program, None: shared). Outputs are stacked to (S, ...); the program is
+    `.one_seed`."""
+    program = _one_seed_program(fn, in_axes, mesh)
 
     def over_seeds(states, *inputs):
-        return _stack(
-            [program(states, np.int32(i), *_of_seed(inputs, in_axes, i)) for i in range(num_seeds)]
-        )
+        return _stack([program(states, np.int32(i), *inputs) for i in range(num_seeds)])
 
     over_seeds.one_seed = program
     return over_seeds
@@ -454,35 +468,35 @@ def _serial_train_step(
     phases, `_unrolled_train_step`, as separate programs); K > 1 steps are K such rounds.
 
     Returns `build(mesh) -> step`; the step carries the programs as `.one_seed` (the gradient
-    phase, one compilation for every seed) and `.update`. Why not one single-seed program that
-    writes its seed's slice back into the donated stack: XLA then copies every leaf of the
-    stacked state before the write, in each of the S calls (the paper preset's 3-seed program
-    compiled for the CPU: 2.6 GB per call, 1.3 times the 1.9 GB state; BENCHMARKS.md); the
-    vmapped update writes in place.
+    phase, one compilation for every seed; `one_seed(states, i, *inputs)`, or `one_seed(states,
+    i, k, *inputs)` when K > 1) and `.update`. Why not one single-seed program that writes its
+    seed's slice back into the donated stack: XLA then copies every leaf of the stacked state
+    before the write, in each of the S calls (the paper preset's 3-seed program compiled for the
+    CPU: 2.6 GB per call, 1.3 times the 1.9 GB state; BENCHMARKS.md); the vmapped update writes
+    in place.
     """
     seed_gradients = _with_inputs(gradients, gather, 1, carries_state=False)
     in_axes = _input_axes(gather)
 
     def build(mesh):
-        gradient_program = _one_seed_program(seed_gradients, len(in_axes), mesh)
+        gradient_program = _one_seed_program(seed_gradients, in_axes, mesh, num_steps > 1)
         seeds = seed_sharding(mesh)
         # The S phases go in as separate buffers and are stacked inside the program, where the
         # stack fuses into the update's elementwise loops instead of being written out.
         update_program = jax.jit(_stacked_update(update), donate_argnums=(0,), out_shardings=seeds)
 
-        def one_step(states, *inputs):
+        def one_step(states, inputs, *k):  # k: () or (step index,) for inputs (S, K, ...)
             phases = [
-                gradient_program(states, np.int32(i), *_of_seed(inputs, in_axes, i))
-                for i in range(num_seeds)
+                gradient_program(states, np.int32(i), *k, *inputs) for i in range(num_seeds)
             ]
             return update_program(states, *phases)
 
         def step(states, *inputs):
             if num_steps == 1:
-                return one_step(states, *inputs)
+                return one_step(states, inputs)
             metrics = []
-            for k in range(num_steps):  # inputs (S, K, ...) with a seed axis: step k's slice
-                states, m = one_step(states, *_of_seed(inputs, in_axes, np.s_[:, k]))
+            for k in range(num_steps):
+                states, m = one_step(states, inputs, np.int32(k))
                 metrics.append(m)
             return states, jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *metrics)
 
