@@ -99,6 +99,10 @@ def _source_entry(run: Path, keys: list[str], config: dict, results: dict) -> di
         "invocations": len(invocations),
         "finished": results["finished"],
         "source": config.get("source", {}).get("commit"),
+        "source_dirty": config.get("source", {}).get("dirty"),
+        # The combined config.json's own "versions" and "source" are those of the process that
+        # combined; the packages each row trained with are its source run's.
+        "versions": config.get("versions"),
     }
 
 

@@ -148,6 +148,7 @@ def source_lines(results: dict) -> list[str]:
             f" from `{s['run']}`: `{s['command']}`;"
             f" {s['device']}; {s['wall_time_s']:.0f} s over {s['invocations']} invocation(s);"
             f" finished {s['finished']}; source {s['source'] or 'unknown'}"
+            f"{' (with local changes)' if s.get('source_dirty') else ''}"
         )
     if results.get("rows_not_run"):
         lines.append(f"- Not run: {', '.join(f'`{k}`' for k in results['rows_not_run'])}")

@@ -337,6 +337,10 @@ def test_combine_runs_gathers_rows_trained_as_separate_runs(held, table2_run, da
             table2.main, common(dataset, out, "--rows", rows, "--reuse", str(source))
         )
         assert code == 0, err[-2000:]
+    # As if `first` had trained elsewhere: its packages must reach the combined record as its own.
+    first_config = read(first / "config.json")
+    first_config["versions"] = {**first_config["versions"], "jax": "0.0-elsewhere"}
+    (first / "config.json").write_text(json.dumps(first_config))
     combined = tmp_path / "table2-combined"
     code, stdout, err = run(combine_runs.main, ["--out", str(combined), str(first), str(second)])
     assert code == 0, err
@@ -350,6 +354,10 @@ def test_combine_runs_gathers_rows_trained_as_separate_runs(held, table2_run, da
         ("t2-rest", ["in_distribution", "one_shot"]),
         ("t2-held", ["held_out_object"]),
     ]
+    # Each source keeps the packages it trained with, not those of the combining process.
+    assert results["combined_from"][1]["versions"]["jax"] == "0.0-elsewhere"
+    assert results["combined_from"][0]["versions"] == read(second / "config.json")["versions"]
+    assert results["combined_from"][1]["source_dirty"] == first_config["source"]["dirty"]
     for key in ("in_distribution", "held_out_object", "one_shot"):
         assert (combined / key / "metrics_seed1.json").is_file()
     assert not any(combined.rglob("checkpoints"))
