@@ -44,6 +44,16 @@ def test_vocab_txt_tokenizer_matches_tokenizer_json(tmp_path):
     assert want[1].sum() > 3 * 3  # real words, not just [CLS] [SEP]
 
 
+def test_vocab_txt_is_read_as_the_wordpiece_file_reader_reads_it(tmp_path):
+    """Hand-worked: trailing whitespace is dropped and a repeated token keeps its last line's id
+    (as tokenizers' own `WordPiece.read_file` and BERT's loader do), so "ab" is id 4, not 2."""
+    (tmp_path / "vocab.txt").write_text("[PAD]\n[CLS]\nab \n[SEP]\nab\n[UNK]\n##c\n")
+    tok = load_tokenizer(tmp_path)
+    ids, mask, _ = tokenize(tok, ["AB", "abc", "x"], seq_len=6)
+    assert ids.tolist() == [[1, 4, 3, 0, 0, 0], [1, 4, 6, 3, 0, 0], [1, 5, 3, 0, 0, 0]]
+    assert mask.sum(1).tolist() == [3, 4, 3]
+
+
 def test_tokenize_truncates_keeping_sep_and_pads(tmp_path):
     tok = load_tokenizer(default_encoder_dir())
     ids, mask, types = tokenize(tok, ["mug " * 50, "mug"], seq_len=16, max_tokens=10)

@@ -59,10 +59,14 @@ def load_tokenizer(transformer_dir: str | pathlib.Path) -> Tokenizer:
 def _bert_tokenizer_json(vocab_path: pathlib.Path, lowercase: bool) -> dict:
     """The pipeline Hugging Face's BertTokenizerFast builds from a vocab file, as the serialised
     form every tokenizers version reads (their Python builders differ between 0.x and 1.x)."""
-    tokens = vocab_path.read_text(encoding="utf-8").splitlines()
+    lines = vocab_path.read_text(encoding="utf-8").split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    # One token per line, trailing whitespace dropped; a repeated token keeps its last line's id,
+    # as `WordPiece.from_file` and BERT's own vocab loader read the file.
     vocab = {}
-    for i, token in enumerate(tokens):
-        vocab.setdefault(token, i)  # a repeated line keeps its first id, as BERT's loader does
+    for i, line in enumerate(lines):
+        vocab[line.rstrip()] = i
     missing = [t for t in ("[CLS]", "[SEP]") if t not in vocab]
     if missing:
         raise ValueError(f"{vocab_path}: vocabulary lacks {' and '.join(missing)}")
