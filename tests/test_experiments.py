@@ -340,6 +340,7 @@ def test_combine_runs_gathers_rows_trained_as_separate_runs(held, table2_run, da
     # As if `first` had trained elsewhere: its packages must reach the combined record as its own.
     first_config = read(first / "config.json")
     first_config["versions"] = {**first_config["versions"], "jax": "0.0-elsewhere"}
+    first_config["source"] = {**first_config["source"], "dirty": True}
     (first / "config.json").write_text(json.dumps(first_config))
     combined = tmp_path / "table2-combined"
     code, stdout, err = run(combine_runs.main, ["--out", str(combined), str(first), str(second)])
@@ -357,7 +358,7 @@ def test_combine_runs_gathers_rows_trained_as_separate_runs(held, table2_run, da
     # Each source keeps the packages it trained with, not those of the combining process.
     assert results["combined_from"][1]["versions"]["jax"] == "0.0-elsewhere"
     assert results["combined_from"][0]["versions"] == read(second / "config.json")["versions"]
-    assert results["combined_from"][1]["source_dirty"] == first_config["source"]["dirty"]
+    assert results["combined_from"][1]["source_dirty"] is True
     for key in ("in_distribution", "held_out_object", "one_shot"):
         assert (combined / key / "metrics_seed1.json").is_file()
     assert not any(combined.rglob("checkpoints"))
@@ -374,7 +375,7 @@ def test_combine_runs_gathers_rows_trained_as_separate_runs(held, table2_run, da
         held_line.startswith("  - ")
         and "`python experiments/table2.py --data <...>/tiny" in held_line
     )
-    assert "--rows held_out_object" in held_line
+    assert "--rows held_out_object" in held_line and held_line.endswith("(with local changes)")
     assert str(tmp_path) not in "\n".join(text.splitlines()[3:])  # only in the command line
     # the protocol findings pair the combined rows (in distribution vs held out, and so on)
     assert "- Ours, table2-combined/in_distribution (tiny, " in text

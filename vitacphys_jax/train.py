@@ -386,8 +386,9 @@ def resolve_seed_loop(seed_loop: str, mesh) -> str:
 
 
 def _of_seed(args: tuple, in_axes: tuple, i) -> list:
-    """Seed i's slice of every argument with a seed axis (in_axes 0); the others as they are
-    (inside a traced function: the unrolled loops)."""
+    """Seed i's slice of every argument with a seed axis (in_axes 0); the others as they are.
+    Used inside traced functions (the unrolled loops, the serial loop's program), where a traced
+    `i` makes each slice a dynamic slice."""
     return [a if ax is None else jax.tree.map(lambda x: x[i], a) for a, ax in zip(args, in_axes)]
 
 
@@ -431,17 +432,15 @@ def _one_seed_program(fn: Callable, in_axes: tuple, mesh, stepped: bool = False)
 
     def one_seed(states, i, *rest):
         k, inputs = (rest[0], rest[1:]) if stepped else (None, rest)
-        per_seed = []
-        for a, ax in zip(inputs, in_axes):
-            if ax is not None:
-                a = index(a, i) if k is None else index(index(a, i), k)
-            per_seed.append(a)
+        per_seed = _of_seed(inputs, in_axes, i)
+        if stepped:
+            per_seed = _of_seed(per_seed, in_axes, k)
         return fn(index(states, i), *per_seed)
 
     input_shardings = tuple(replicated if ax is None else seeds for ax in in_axes)
     return jax.jit(
         one_seed,
-        in_shardings=(seeds, replicated) + (replicated,) * stepped + input_shardings,
+        in_shardings=(seeds, replicated) + (replicated,) * int(stepped) + input_shardings,
         out_shardings=replicated,
     )
 
