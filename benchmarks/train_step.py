@@ -57,11 +57,13 @@ _DTYPE_BYTES = dict(pred=1, s8=1, u8=1, bf16=2, f16=2, s16=2, f32=4, s32=4, u32=
 _COPY = re.compile(r"^\s*(?:ROOT )?%?\S+ = (\w+)\[([\d,]*)\]\S* copy\(", re.M)
 
 
-def _serial_copied_gb(step, states, batch_1, num_seeds: int) -> float:
-    """`_copied_gb` of one serial-loop step (batch_1: one step's (S, B, ...) batch): S calls of
-    its gradient program and one of its update program."""
-    gradient = step.one_seed.lower(states, np.int32(0), batch_1)
-    phase = jax.eval_shape(step.one_seed, states, np.int32(0), batch_1)
+def _serial_copied_gb(step, states, batch_s, num_seeds: int, scan_steps: int) -> float:
+    """`_copied_gb` of one training step of the serial loop (batch_s: the call's (S, B, ...)
+    batch, or (S, K, B, ...) for K scanned steps): S calls of its gradient program (which takes
+    the step index too when K > 1) and one of its update program."""
+    indices = (np.int32(0),) * (1 if scan_steps == 1 else 2)  # seed, and step when K > 1
+    gradient = step.one_seed.lower(states, *indices, batch_s)
+    phase = jax.eval_shape(step.one_seed, states, *indices, batch_s)
     update = step.update.lower(states, *[phase] * num_seeds)
     return num_seeds * _copied_gb(gradient.compile()) + _copied_gb(update.compile())
 
@@ -218,7 +220,7 @@ def bench(
     pipelined = (time.perf_counter() - t0) / (steps * k)
     train.check_finite(metrics)
     if loop == "serial":  # its K rounds of two programs, compiled again here, after the timing
-        copied = k * _serial_copied_gb(step, states, batch_1, num_seeds)
+        copied = k * _serial_copied_gb(step, states, batch_s, num_seeds, k)
     windows = num_seeds * batch
     memory, memory_kind = _peak_memory(jax.devices()[0])
     return {

@@ -36,3 +36,12 @@ class _Compiled:
 def test_copied_gb_counts_entry_copies_only():
     # f32[3,64]: 3 * 64 * 4 = 768 bytes; bf16[2,5]: 2 * 5 * 2 = 20; the fusion's copy not counted.
     assert _copied_gb(_Compiled()) == pytest.approx((768 + 20) / 1e9)
+
+
+@pytest.mark.parametrize("scan_steps", [1, 2])
+def test_serial_loop_is_benchmarked_with_and_without_scanned_steps(scan_steps):
+    # Its copy count lowers the gradient program again, whose arguments differ when K > 1.
+    from train_step import bench
+
+    row = bench("tiny", 2, "float32", 2, 1, 0, {}, 990.0, "serial", scan_steps)
+    assert row["step_ms"] > 0 and 0 <= row["copied_gb"] < 1
