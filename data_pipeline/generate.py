@@ -10,7 +10,8 @@ Deterministic for a seed: every trial draws its randomness from a key folded fro
 the trial's identity, and physics runs in fixed batches of trials, so an interrupted run resumes
 (finished episode files are kept; writes are atomic) and produces the same files as an
 uninterrupted one. Physics and rendering run batched under jit(vmap) on the default JAX device
-(a GPU when there is one).
+(a GPU when there is one); on the CPU, `--sim-processes N` shares the physics batches out to N
+processes, which write the same files.
 """
 
 from __future__ import annotations
@@ -18,8 +19,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 import time
+from concurrent.futures import wait as futures_wait
 from pathlib import Path
 
 import jax
@@ -34,13 +37,14 @@ from data_pipeline.dataset_format import (
     atomic_write_bytes,
     default_episode_id,
     episode_path,
+    list_episode_ids,
     read_objects_table,
     write_manifest,
     write_objects_table,
 )
 from data_pipeline.episode_writer import EpisodeWriter
 from data_pipeline.ontology import write_ontology
-from data_pipeline.workers import default_processes
+from data_pipeline.workers import default_processes, spawn_pool
 from vitacphys_jax import contact
 from vitacphys_jax.sim import catalogue, measurement, presets, rollout
 from vitacphys_jax.sim import env as env_lib
@@ -190,50 +194,33 @@ def episode_trials(specs, preset) -> list[Trial]:
     ]
 
 
-def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | None = None, progress: bool = True,
-             write_figs: bool = True, compile_cache: bool = True, write_processes: int | None = None) -> dict:
-    """Generate (or resume) a dataset in `out_dir`; returns a summary dict.
+def _episode_phase(out: Path, preset, specs, seed: int, batch: int, write_processes: int,
+                   shard: int = 0, n_shards: int = 1, on_episodes=lambda n: None) -> dict:
+    """Simulate, render and write the episodes not on disk yet; counts and times.
 
-    write_processes: worker processes compressing and writing the episode files while the next
-    batch simulates (0: inline; default: `workers.default_processes()`).
+    With `n_shards > 1` only the physics batches `shard`, `shard + n_shards`, ... of the first
+    attempt are done here, and the re-draws of their trials. The first attempt's batches are those
+    of an unsharded run; a shard's re-draws are batched among themselves, which changes only the
+    other lanes of their vmapped batch, not their own key or computation.
+    on_episodes(n): told of each batch's episodes as they are written or found on disk.
     """
-    preset = presets.get(preset_name)
-    out = Path(out_dir)
-    (out / "episodes").mkdir(parents=True, exist_ok=True)
-    if compile_cache:
-        jax.config.update("jax_compilation_cache_dir", str(out / "cache" / "xla"))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     gpu = on_gpu()
     chunk = preset.render_chunk_gpu if gpu else preset.render_chunk_cpu
-    specs = select_objects(preset, seed)
-    n_episodes = len(specs) * len(preset.protocols) * preset.trials_per_protocol
-    batch = batch or choose_batch(
-        [len(specs) * preset.measurement_trials, n_episodes], preset.batch_gpu if gpu else preset.batch_cpu
-    )
-    summary = {"preset": preset.name, "seed": seed, "device": jax.devices()[0].device_kind, "objects": len(specs),
-               "batch": batch, "written": 0, "skipped": 0, "dropped": 0, "over_force": 0, "redrawn": 0}
-    t0 = time.time()
-    _, info = measure_objects(out, specs, preset, seed, batch, progress)
-    summary["measure_s"] = time.time() - t0
-    summary["measurements_reused"] = info["reused"]
-    write_ontology(out)
-
-    t1 = time.time()
     trials = episode_trials(specs, preset)
     ids = {t: default_episode_id(specs[t.object_index].object_id, t.protocol, t.trial, preset.embodiment) for t in trials}
-    summary["episodes"] = len(trials)
+    counts = {"written": 0, "skipped": 0, "dropped": 0, "over_force": 0, "redrawn": 0}
     physics_s = render_s = write_s = 0.0
     pending = trials
-    bar = tqdm(total=len(trials), desc="episodes", disable=not progress)
-    processes = default_processes() if write_processes is None else write_processes
-    with EpisodeWriter(processes) as writer:
+    with EpisodeWriter(write_processes) as writer:
         for attempt in range(MAX_ATTEMPTS):
             redraw = []
-            for _, chunk_trials in _chunks(pending, batch):
+            for index, chunk_trials in _chunks(pending, batch):
+                if attempt == 0 and index % n_shards != shard:
+                    continue
                 base = {t: dataclasses.replace(t, attempt=0) for t in chunk_trials}
                 todo = [t for t in chunk_trials if not episode_path(out, ids[base[t]]).exists()]
-                summary["skipped"] += len(chunk_trials) - len(todo)
-                bar.update(len(chunk_trials) - len(todo))
+                counts["skipped"] += len(chunk_trials) - len(todo)
+                on_episodes(len(chunk_trials) - len(todo))
                 if not todo:
                     continue
                 ts = time.time()
@@ -278,22 +265,118 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
                         qpos=rec["hand_qpos"][b, frames[i]].astype(np.float32),
                         action=rec["action"][b, frames[i]].astype(np.float32),
                     )
-                    summary["written"] += 1
-                    summary["dropped"] += dropped
-                    summary["over_force"] += over
-                    bar.update(1)
+                    counts["written"] += 1
+                    counts["dropped"] += dropped
+                    counts["over_force"] += over
+                    on_episodes(1)
                 write_s += time.time() - ts
-                bar.set_postfix(dropped=summary["dropped"], over=summary["over_force"])
-            summary["redrawn"] += len(redraw)
+            counts["redrawn"] += len(redraw)
             pending = redraw
             if not pending:
                 break
         ts = time.time()
         writer.wait()  # the episodes handed to the workers are on disk
         write_s += time.time() - ts
-    bar.close()
-    summary["unplaced"] = len(pending)
-    summary.update(episodes_s=time.time() - t1, physics_s=physics_s, render_s=render_s, write_s=write_s)
+    counts.update(unplaced=len(pending), physics_s=physics_s, render_s=render_s, write_s=write_s)
+    return counts
+
+
+def _episode_shard(out_dir: str, preset_name: str, seed: int, batch: int, write_processes: int,
+                   compile_cache: bool, shard: int, n_shards: int) -> dict:
+    """`_episode_phase` of one shard, in a worker process."""
+    preset = presets.get(preset_name)
+    out = Path(out_dir)
+    if compile_cache:
+        _use_compile_cache(out)
+    return _episode_phase(out, preset, select_objects(preset, seed), seed, batch, write_processes, shard, n_shards)
+
+
+def _start_shards(out: Path, preset, seed: int, batch: int, write_processes: int, compile_cache: bool,
+                  processes: int):
+    """(pool, futures): `processes` spawned workers, each on one shard of the episode phase."""
+    pool = spawn_pool(processes)
+    futures = [
+        pool.submit(_episode_shard, str(out), preset.name, seed, batch, write_processes, compile_cache, i, processes)
+        for i in range(processes)
+    ]
+    return pool, futures
+
+
+def _wait_shards(out: Path, futures, total: int, progress: bool) -> dict:
+    """The shards' counts and times, summed; a progress bar over the episode files on disk."""
+    with tqdm(total=total, desc=f"episodes ({len(futures)} processes)", disable=not progress) as bar:
+        while futures_wait(futures, timeout=2.0).not_done:
+            bar.update(len(list_episode_ids(out)) - bar.n)
+        bar.update(len(list_episode_ids(out)) - bar.n)
+    parts = [f.result() for f in futures]
+    return {k: sum(p[k] for p in parts) for k in parts[0]}
+
+
+def _use_compile_cache(out: Path) -> None:
+    jax.config.update("jax_compilation_cache_dir", str(out / "cache" / "xla"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | None = None, progress: bool = True,
+             write_figs: bool = True, compile_cache: bool = True, write_processes: int | None = None,
+             sim_processes: int = 1) -> dict:
+    """Generate (or resume) a dataset in `out_dir`; returns a summary dict.
+
+    write_processes: worker processes compressing and writing the episode files while the next
+      batch simulates, for each simulating process (0: inline; default:
+      `workers.default_processes()` with one simulating process, else 0).
+    sim_processes: processes simulating the episodes' physics batches side by side, on XLA's CPU
+      backend only (one XLA CPU process keeps about one core busy). The files are the same as with
+      one process. The measurements run in this process, meanwhile if a core is left over.
+    """
+    if sim_processes < 1:
+        raise ValueError(f"sim_processes must be >= 1, got {sim_processes}")
+    if sim_processes > 1 and on_gpu():
+        raise ValueError(
+            f"sim_processes={sim_processes} is for XLA's CPU backend; on a {jax.default_backend()} "
+            "one process keeps the device busy (and each process would reserve its memory)"
+        )
+    if write_processes is None:
+        write_processes = default_processes() if sim_processes == 1 else 0
+    preset = presets.get(preset_name)
+    out = Path(out_dir)
+    (out / "episodes").mkdir(parents=True, exist_ok=True)
+    if compile_cache:
+        _use_compile_cache(out)
+    gpu = on_gpu()
+    specs = select_objects(preset, seed)
+    n_episodes = len(specs) * len(preset.protocols) * preset.trials_per_protocol
+    batch = batch or choose_batch(
+        [len(specs) * preset.measurement_trials, n_episodes], preset.batch_gpu if gpu else preset.batch_cpu
+    )
+    summary = {"preset": preset.name, "seed": seed, "device": jax.devices()[0].device_kind, "objects": len(specs),
+               "batch": batch, "sim_processes": sim_processes}
+    summary["episodes"] = n_episodes
+    t0 = time.time()
+    pool = None
+    try:
+        # The episodes depend on the catalogue, not on the measured labels: with a core to spare
+        # the workers start on them while this process measures. (Without one, three processes on
+        # two cores took 595 s for the paper preset, measuring first 549 s.)
+        overlap = sim_processes > 1 and (os.cpu_count() or 1) > sim_processes
+        if overlap:
+            pool, futures = _start_shards(out, preset, seed, batch, write_processes, compile_cache, sim_processes)
+        _, info = measure_objects(out, specs, preset, seed, batch, progress)
+        summary["measure_s"] = time.time() - t0
+        summary["measurements_reused"] = info["reused"]
+        write_ontology(out)
+        t_episodes = t0 if overlap else time.time()
+        if sim_processes > 1 and not overlap:
+            pool, futures = _start_shards(out, preset, seed, batch, write_processes, compile_cache, sim_processes)
+        if pool is not None:
+            counts = _wait_shards(out, futures, summary["episodes"], progress)
+        else:
+            with tqdm(total=summary["episodes"], desc="episodes", disable=not progress) as bar:
+                counts = _episode_phase(out, preset, specs, seed, batch, write_processes, on_episodes=bar.update)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    summary.update(counts, episodes_s=time.time() - t_episodes)
     if write_figs:
         ts = time.time()
         figures.write_figures(out)
@@ -306,6 +389,7 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
 def print_summary(summary: dict, console: Console | None = None) -> None:
     console = console or Console()
     table = Table(title=f"simulated dataset ({summary['preset']}, seed {summary['seed']}, {summary['device']})")
+    summed = " (summed over processes)" if summary.get("sim_processes", 1) > 1 else ""
     table.add_column("quantity")
     table.add_column("value", justify="right")
     rows = [
@@ -317,10 +401,12 @@ def print_summary(summary: dict, console: Console | None = None) -> None:
         ("over-force", summary["over_force"]),
         ("re-drawn (onset outside span)", summary["redrawn"]),
         ("not placed", summary["unplaced"]),
+        ("simulating processes", summary.get("sim_processes", 1)),
         ("measurement time (s)", f"{summary['measure_s']:.1f}" + (" (reused)" if summary["measurements_reused"] else "")),
-        ("physics time (s)", f"{summary['physics_s']:.1f}"),
-        ("render time (s)", f"{summary['render_s']:.1f}"),
-        ("write time (s)", f"{summary['write_s']:.1f}"),
+        (f"physics time (s){summed}", f"{summary['physics_s']:.1f}"),
+        (f"render time (s){summed}", f"{summary['render_s']:.1f}"),
+        (f"write time (s){summed}", f"{summary['write_s']:.1f}"),
+        ("episode phase wall time (s)", f"{summary['episodes_s']:.1f}"),
         ("total time (s)", f"{summary['total_s']:.1f}"),
     ]
     for k, v in rows:
@@ -340,12 +426,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--write-processes", type=int, default=None,
                         help="processes writing episode files while simulation goes on (0: inline; "
                         "default: half the cores up to 8, none below 6 cores)")
+    parser.add_argument("--sim-processes", type=int, default=1,
+                        help="processes simulating episodes side by side, CPU backend only (default 1); "
+                        "the files are the same as with one")
     args = parser.parse_args(argv)
+    if args.sim_processes < 1:
+        parser.error(f"--sim-processes must be >= 1, got {args.sim_processes}")
     if args.write_processes is not None and args.write_processes < 0:
         parser.error(f"--write-processes must be >= 0, got {args.write_processes}")
     summary = generate(args.out, args.preset, args.seed, args.batch, progress=not args.quiet,
                        write_figs=not args.no_figures, compile_cache=not args.no_compile_cache,
-                       write_processes=args.write_processes)
+                       write_processes=args.write_processes, sim_processes=args.sim_processes)
     print_summary(summary)
     return 0 if summary["unplaced"] == 0 else 1
 

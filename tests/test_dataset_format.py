@@ -178,3 +178,40 @@ def test_manifest_counts_and_checksums(tmp_path):
     assert set(manifest["files"]) == {"objects.csv", "episodes/mug-vertical-00.hdf5"}
     with pytest.raises(ValueError, match="episode_id"):
         F.episode_path(tmp_path, "../escape")
+
+
+def test_content_digest_sees_the_data_not_the_file_bytes(tmp_path):
+    from data_pipeline.content_digest import content_digest, main
+
+    def dataset(folder, compression, **episode):
+        F.write_objects_table(folder, [_object_row(0)])
+        for i in range(2):
+            eid = f"mug-vertical-0{i}"
+            attrs = {**_episode()["attrs"], "episode_id": eid, "trial": i}
+            F.write_episode(
+                F.episode_path(folder, eid),
+                **_episode(seed=i, attrs=attrs, **episode),
+                compression=compression,
+            )
+        return F.write_manifest(folder)
+
+    gz, raw = dataset(tmp_path / "gz", "gzip"), dataset(tmp_path / "raw", None)
+    name = "episodes/mug-vertical-00.hdf5"
+    assert gz["files"][name] != raw["files"][name]  # the bytes differ, the data does not
+    d = content_digest(tmp_path / "gz", processes=0)
+    assert d == content_digest(tmp_path / "raw", processes=0) == content_digest(tmp_path / "gz", 2)
+    assert d["episodes"] == 2 and len(d["sha256"]) == 64
+
+    tactile = _episode()["tactile"].copy()
+    tactile[3, 100, 20] ^= 1  # one bit of one taxel in one frame
+    dataset(tmp_path / "bit", "gzip", tactile=tactile)
+    dataset(tmp_path / "qpos", "gzip", qpos=np.zeros((6, 6), np.float32))
+    dataset(tmp_path / "csv", "gzip")
+    assert content_digest(tmp_path / "bit", 0) != d and content_digest(tmp_path / "qpos", 0) != d
+    F.write_objects_table(tmp_path / "csv", [_object_row(0, friction_std=0.2)])
+    assert content_digest(tmp_path / "csv", 0) != d
+
+    (tmp_path / "gz" / "objects.csv").unlink()
+    with pytest.raises(F.DatasetError, match="objects.csv: file: missing"):
+        content_digest(tmp_path / "gz", 0)
+    assert main([str(tmp_path / "raw"), "--processes", "0"]) == 0

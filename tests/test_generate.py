@@ -127,6 +127,36 @@ def test_resume_rewrites_only_missing_episodes_identically(tiny):
         assert after["attrs"] == before[e]["attrs"]
 
 
+def test_two_simulating_processes_rewrite_what_one_wrote(tiny):
+    out, _ = tiny
+    ids = list_episode_ids(out)
+    # One episode of each of the first two objects; the tiny preset's episodes form a single physics
+    # batch, so one worker redoes it and the other finds nothing of its own to do. (At paper scale,
+    # where the batches spread over the workers, BENCHMARKS.md compares the content digests.)
+    specs = generate.select_objects(presets.get("tiny"), 0)
+    victims = [default_episode_id(specs[i].object_id, "vertical", 0) for i in (0, 1)]
+    before = {e: read_episode(episode_path(out, e)) for e in victims}
+    for e in victims:
+        episode_path(out, e).unlink()
+    summary = generate_optimised(out, write_figs=False, sim_processes=2)
+    assert summary["sim_processes"] == 2 and summary["measurements_reused"]
+    assert summary["written"] == 2 and summary["skipped"] == len(ids) - 2
+    assert summary["unplaced"] == 0
+    assert list_episode_ids(out) == ids
+    for e in victims:
+        after = read_episode(episode_path(out, e))
+        for field in ("rgb", "tactile", "qpos", "action", "timestamps"):
+            np.testing.assert_array_equal(after[field], before[e][field], err_msg=f"{e}:{field}")
+        assert after["attrs"] == before[e]["attrs"]
+
+
+def test_simulating_processes_are_refused_where_they_cannot_help(tmp_path):
+    with pytest.raises(ValueError, match="sim_processes must be >= 1"):
+        generate.generate(tmp_path, "tiny", sim_processes=0)
+    with pytest.raises(SystemExit):
+        generate.main(["--out", str(tmp_path), "--preset", "tiny", "--sim-processes", "0"])
+
+
 def test_learnability_probe_touch_beats_looks(tiny):
     """Classes: touch beats looks and the majority class; stiffness: touch beats the constant."""
     out, _ = tiny
