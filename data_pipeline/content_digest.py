@@ -32,7 +32,7 @@ from data_pipeline.dataset_format import (
     list_episode_ids,
     read_episode,
 )
-from data_pipeline.workers import default_processes, spawn_pool
+from data_pipeline.workers import add_processes_argument, default_processes, spawn_pool
 
 
 def episode_digest(dataset_dir: str | os.PathLike, episode_id: str) -> bytes:
@@ -86,13 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("dataset_dir", type=Path)
-    parser.add_argument(
-        "--processes",
-        type=int,
-        default=None,
-        help="worker processes reading the files (default: half the cores, at most 8; none "
-        "below 6 cores)",
-    )
+    add_processes_argument(parser)
     args = parser.parse_args(argv)
     try:
         result = content_digest(args.dataset_dir, args.processes, progress=sys.stderr.isatty())

@@ -45,7 +45,7 @@ from data_pipeline.dataset_format import (
     sha256_file,
 )
 from data_pipeline.ontology import read_ontology
-from data_pipeline.workers import default_processes, spawn_pool
+from data_pipeline.workers import add_processes_argument, default_processes, spawn_pool
 
 Mapper = Callable[[Callable, Iterable], Iterator]  # map() or a pool's ordered map
 
@@ -288,13 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--no-held-out", action="store_true", help="allow categories with fewer than 3 objects"
     )
-    parser.add_argument(
-        "--processes",
-        type=int,
-        default=None,
-        help="worker processes reading the files (default: half the cores, at most 8; none "
-        "below 6 cores)",
-    )
+    add_processes_argument(parser)
     args = parser.parse_args(argv)
     problems = validate_dataset(
         args.dataset_dir,

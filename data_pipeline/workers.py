@@ -20,6 +20,17 @@ def default_processes() -> int:
     return 0 if cores < 6 else min(8, cores // 2)
 
 
+def add_processes_argument(parser) -> None:
+    """`--processes N` of a command whose workers read dataset files (default_processes())."""
+    parser.add_argument(
+        "--processes",
+        type=int,
+        default=None,
+        help="worker processes reading the files (default: half the cores, at most 8; none "
+        "below 6 cores)",
+    )
+
+
 def spawn_pool(processes: int, initializer=None) -> ProcessPoolExecutor | None:
     """A pool of `processes` spawned workers, or None for `processes=0` (work inline)."""
     if processes < 0:

@@ -103,6 +103,15 @@ def test_labels_come_from_the_measurement_protocols(tiny):
     assert np.mean([r["mass_g_std"] > 0 for r in rows]) > 0.5
 
 
+def _assert_rewritten_as_before(out, before: dict) -> None:
+    """The episodes `before` ({id: read_episode dict}) are on disk again, array for array."""
+    for e, old in before.items():
+        after = read_episode(episode_path(out, e))
+        for field in ("rgb", "tactile", "qpos", "action", "timestamps"):
+            np.testing.assert_array_equal(after[field], old[field], err_msg=f"{e}:{field}")
+        assert after["attrs"] == old["attrs"]
+
+
 def test_resume_rewrites_only_missing_episodes_identically(tiny):
     out, _ = tiny
     ids = list_episode_ids(out)
@@ -114,40 +123,17 @@ def test_resume_rewrites_only_missing_episodes_identically(tiny):
     kept_mtime = episode_path(out, kept).stat().st_mtime_ns
     for e in victims:
         episode_path(out, e).unlink()
-    # The fixture wrote inline (fewer than 6 cores or not); this rewrite goes through 2 writer
-    # processes, so it also checks that they write what the inline path wrote.
-    summary = generate_optimised(out, write_figs=False, write_processes=2)
-    assert summary["measurements_reused"]
+    # The fixture simulated in one process and wrote inline. This rewrite goes through 2
+    # simulating processes, each with 2 writer processes, so it also checks that they write what
+    # the single process wrote. The tiny preset's episodes form one physics batch: one worker
+    # redoes it, the other finds nothing of its own to do (at paper scale, where the batches spread
+    # over the workers, BENCHMARKS.md compares the datasets' content digests).
+    summary = generate_optimised(out, write_figs=False, write_processes=2, sim_processes=2)
+    assert summary["measurements_reused"] and summary["sim_processes"] == 2
     assert summary["written"] == 2 and summary["skipped"] == len(ids) - 2
+    assert summary["unplaced"] == 0 and list_episode_ids(out) == ids
     assert episode_path(out, kept).stat().st_mtime_ns == kept_mtime
-    for e in victims:
-        after = read_episode(episode_path(out, e))
-        for field in ("rgb", "tactile", "qpos", "action", "timestamps"):
-            np.testing.assert_array_equal(after[field], before[e][field], err_msg=f"{e}:{field}")
-        assert after["attrs"] == before[e]["attrs"]
-
-
-def test_two_simulating_processes_rewrite_what_one_wrote(tiny):
-    out, _ = tiny
-    ids = list_episode_ids(out)
-    # One episode of each of the first two objects; the tiny preset's episodes form a single physics
-    # batch, so one worker redoes it and the other finds nothing of its own to do. (At paper scale,
-    # where the batches spread over the workers, BENCHMARKS.md compares the content digests.)
-    specs = generate.select_objects(presets.get("tiny"), 0)
-    victims = [default_episode_id(specs[i].object_id, "vertical", 0) for i in (0, 1)]
-    before = {e: read_episode(episode_path(out, e)) for e in victims}
-    for e in victims:
-        episode_path(out, e).unlink()
-    summary = generate_optimised(out, write_figs=False, sim_processes=2)
-    assert summary["sim_processes"] == 2 and summary["measurements_reused"]
-    assert summary["written"] == 2 and summary["skipped"] == len(ids) - 2
-    assert summary["unplaced"] == 0
-    assert list_episode_ids(out) == ids
-    for e in victims:
-        after = read_episode(episode_path(out, e))
-        for field in ("rgb", "tactile", "qpos", "action", "timestamps"):
-            np.testing.assert_array_equal(after[field], before[e][field], err_msg=f"{e}:{field}")
-        assert after["attrs"] == before[e]["attrs"]
+    _assert_rewritten_as_before(out, before)
 
 
 def test_simulating_processes_are_refused_where_they_cannot_help(tmp_path):
