@@ -334,7 +334,8 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
     if sim_processes > 1 and on_gpu():
         raise ValueError(
             f"sim_processes={sim_processes} is for XLA's CPU backend; on a {jax.default_backend()} "
-            "one process keeps the device busy (and each process would reserve its memory)"
+            "one process keeps the device busy (and each process would reserve its memory); "
+            "JAX_PLATFORMS=cpu generates on the CPU cores"
         )
     if write_processes is None:
         write_processes = default_processes() if sim_processes == 1 else 0
