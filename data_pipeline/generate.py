@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -84,6 +85,12 @@ def on_gpu() -> bool:
 def _chunks(items, size):
     for i in range(0, len(items), size):
         yield i // size, items[i : i + size]
+
+
+def shard_owns(batch_index: int, attempt: int, shard: int, n_shards: int) -> bool:
+    """Whether shard `shard` of `n_shards` simulates the first attempt's physics batch
+    `batch_index` (dealt round robin); re-draws (attempt > 0) stay with the shard that drew them."""
+    return attempt > 0 or batch_index % n_shards == shard
 
 
 def _run_batch(embodiment, specs, trials, seed, batch, n_frames):
@@ -215,7 +222,7 @@ def _episode_phase(out: Path, preset, specs, seed: int, batch: int, write_proces
         for attempt in range(MAX_ATTEMPTS):
             redraw = []
             for index, chunk_trials in _chunks(pending, batch):
-                if attempt == 0 and index % n_shards != shard:
+                if not shard_owns(index, attempt, shard, n_shards):
                     continue
                 base = {t: dataclasses.replace(t, attempt=0) for t in chunk_trials}
                 todo = [t for t in chunk_trials if not episode_path(out, ids[base[t]]).exists()]
@@ -351,8 +358,7 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
         [len(specs) * preset.measurement_trials, n_episodes], preset.batch_gpu if gpu else preset.batch_cpu
     )
     summary = {"preset": preset.name, "seed": seed, "device": jax.devices()[0].device_kind, "objects": len(specs),
-               "batch": batch, "sim_processes": sim_processes}
-    summary["episodes"] = n_episodes
+               "batch": batch, "sim_processes": sim_processes, "episodes": n_episodes}
     t0 = time.time()
     pool = None
     try:
@@ -360,15 +366,18 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
         # the workers start on them while this process measures. (Without one, three processes on
         # two cores took 595 s for the paper preset, measuring first 549 s.)
         overlap = sim_processes > 1 and (os.cpu_count() or 1) > sim_processes
+        start_shards = functools.partial(
+            _start_shards, out, preset, seed, batch, write_processes, compile_cache, sim_processes
+        )
         if overlap:
-            pool, futures = _start_shards(out, preset, seed, batch, write_processes, compile_cache, sim_processes)
+            pool, futures = start_shards()
         _, info = measure_objects(out, specs, preset, seed, batch, progress)
         summary["measure_s"] = time.time() - t0
         summary["measurements_reused"] = info["reused"]
         write_ontology(out)
         t_episodes = t0 if overlap else time.time()
         if sim_processes > 1 and not overlap:
-            pool, futures = _start_shards(out, preset, seed, batch, write_processes, compile_cache, sim_processes)
+            pool, futures = start_shards()
         if pool is not None:
             counts = _wait_shards(out, futures, summary["episodes"], progress)
         else:

@@ -136,6 +136,15 @@ def test_resume_rewrites_only_missing_episodes_identically(tiny):
     _assert_rewritten_as_before(out, before)
 
 
+def test_shards_deal_each_first_attempt_batch_to_exactly_one_worker():
+    for n in (1, 2, 3, 14):
+        owners = [[s for s in range(n) if generate.shard_owns(b, 0, s, n)] for b in range(31)]
+        assert all(len(o) == 1 for o in owners), n
+        assert sorted({o[0] for o in owners}) == list(range(min(n, 31)))  # every worker gets work
+        assert [o[0] for o in owners[:n]] == list(range(n))  # round robin
+    assert all(generate.shard_owns(b, 1, s, 3) for b in range(4) for s in range(3))
+
+
 def test_simulating_processes_are_refused_where_they_cannot_help(tmp_path):
     with pytest.raises(ValueError, match="sim_processes must be >= 1"):
         generate.generate(tmp_path, "tiny", sim_processes=0)
