@@ -1,8 +1,9 @@
 """Checks that the lab behaves like the world (batched MJX rollouts of the simulated person).
 
-One batch of 23 trials (the size the tiny preset compiles, so the program is shared with the
-generator test) holds controlled series: mass, friction and stiffness varied on one object, a
-too-weak grip on a heavy slippery object, and catalogue objects for contact-onset statistics.
+One batch of 23 trials holds controlled series: mass, friction and stiffness varied on one object,
+a too-weak grip on a heavy slippery object, and catalogue objects for contact-onset statistics.
+(The program is this file's own: the generator test compiles its batches of 24, optimised, in a
+process of its own.)
 """
 
 import dataclasses
