@@ -311,10 +311,13 @@ def _start_shards(out: Path, preset, seed: int, batch: int, write_processes: int
 
 def _wait_shards(out: Path, futures, total: int, progress: bool) -> dict:
     """The shards' counts and times, summed; a progress bar over the episode files on disk."""
-    with tqdm(total=total, desc=f"episodes ({len(futures)} processes)", disable=not progress) as bar:
-        while futures_wait(futures, timeout=2.0).not_done:
+    if not progress:  # nothing to show: no need to list the folder every 2 s
+        futures_wait(futures)
+    else:
+        with tqdm(total=total, desc=f"episodes ({len(futures)} processes)") as bar:
+            while futures_wait(futures, timeout=2.0).not_done:
+                bar.update(len(list_episode_ids(out)) - bar.n)
             bar.update(len(list_episode_ids(out)) - bar.n)
-        bar.update(len(list_episode_ids(out)) - bar.n)
     parts = [f.result() for f in futures]
     return {k: sum(p[k] for p in parts) for k in parts[0]}
 

@@ -103,15 +103,6 @@ def test_labels_come_from_the_measurement_protocols(tiny):
     assert np.mean([r["mass_g_std"] > 0 for r in rows]) > 0.5
 
 
-def _assert_rewritten_as_before(out, before: dict) -> None:
-    """The episodes `before` ({id: read_episode dict}) are on disk again, array for array."""
-    for e, old in before.items():
-        after = read_episode(episode_path(out, e))
-        for field in ("rgb", "tactile", "qpos", "action", "timestamps"):
-            np.testing.assert_array_equal(after[field], old[field], err_msg=f"{e}:{field}")
-        assert after["attrs"] == old["attrs"]
-
-
 def test_resume_rewrites_only_missing_episodes_identically(tiny):
     out, _ = tiny
     ids = list_episode_ids(out)
@@ -133,7 +124,11 @@ def test_resume_rewrites_only_missing_episodes_identically(tiny):
     assert summary["written"] == 2 and summary["skipped"] == len(ids) - 2
     assert summary["unplaced"] == 0 and list_episode_ids(out) == ids
     assert episode_path(out, kept).stat().st_mtime_ns == kept_mtime
-    _assert_rewritten_as_before(out, before)
+    for e in victims:
+        after = read_episode(episode_path(out, e))
+        for field in ("rgb", "tactile", "qpos", "action", "timestamps"):
+            np.testing.assert_array_equal(after[field], before[e][field], err_msg=f"{e}:{field}")
+        assert after["attrs"] == before[e]["attrs"]
 
 
 def test_shards_deal_each_first_attempt_batch_to_exactly_one_worker():
@@ -145,11 +140,16 @@ def test_shards_deal_each_first_attempt_batch_to_exactly_one_worker():
     assert all(generate.shard_owns(b, 1, s, 3) for b in range(4) for s in range(3))
 
 
-def test_simulating_processes_are_refused_where_they_cannot_help(tmp_path):
+def test_simulating_processes_are_refused_where_they_cannot_help(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="sim_processes must be >= 1"):
         generate.generate(tmp_path, "tiny", sim_processes=0)
     with pytest.raises(SystemExit):
         generate.main(["--out", str(tmp_path), "--preset", "tiny", "--sim-processes", "0"])
+    # On a GPU one process keeps the device busy: refused before anything is written.
+    monkeypatch.setattr(generate, "on_gpu", lambda: True)
+    with pytest.raises(ValueError, match="JAX_PLATFORMS=cpu"):
+        generate.generate(tmp_path / "gpu", "tiny", sim_processes=2)
+    assert not (tmp_path / "gpu").exists()
 
 
 def test_learnability_probe_touch_beats_looks(tiny):
