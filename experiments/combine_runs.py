@@ -12,7 +12,9 @@ planned again from the first run's recorded options and dataset (`runner.plan_ro
 is taken only where its fingerprint is the planned one, so runs made with other settings, seeds
 or another dataset are refused with the fields that differ. `--reuse` folders may hold runs of
 other scripts whose rows are the same training (the full model's row of Table III is Table IV's
-"ours"), as with the scripts' own `--reuse`. Rows found nowhere are listed as not run.
+"ours"), as with the scripts' own `--reuse`, and may be combined folders or their archived
+records (`experiments.results_md --archive`), whose rows keep the run that trained them: a later
+session trains only the rows still missing. Rows found nowhere are listed as not run.
 
 Exit codes: 0 written; 2 refused (the message names the run folder and what is wrong).
 """
@@ -106,6 +108,19 @@ def _source_entry(run: Path, keys: list[str], config: dict, results: dict) -> di
     }
 
 
+def _inherited_entries(run: Path, taken: list[tuple[str, str]], entries: list[dict]) -> list[dict]:
+    """Source entries for rows taken from `run`, itself a combined folder (or its archived
+    record): each row keeps the run that trained it, its command and wall time, not the folder
+    that gathered it. taken: (this table's key, the row's folder name in `run`)."""
+    out: dict[str, dict] = {}
+    for key, name in taken:
+        entry = next((e for e in entries if name in e["rows"]), None)
+        if entry is None:
+            raise CombineError(f"{run}: row {name!r} is in no entry of its combined_from")
+        out.setdefault(entry["run"], {**entry, "rows": []})["rows"].append(key)
+    return list(out.values())
+
+
 def combine(
     runs: list[Path], out: Path, reuse: list[Path] = (), argv: list[str] = (), overwrite=False
 ) -> dict:
@@ -168,16 +183,19 @@ def combine(
         done = adopt_row(run, folder, done, p.folder)
         # As the runner does for a reused row: this table's names and paper reference.
         rows.append({**done, "key": p.variant.key, "label": p.variant.label, "paper": p.paper})
-        origins.setdefault(run, []).append(p.variant.key)
+        origins.setdefault(run, []).append((p.variant.key, folder.name))
     # The combined runs' records are read already; a --reuse run's only when a row comes from it.
     known = {run: (config, results) for run, config, results in records}
     sources = []
-    for run, keys in origins.items():
+    for run, taken in origins.items():
         config, results = known.get(run) or (
             read_json(run / "config.json"),
             read_json(run / "results.json"),
         )
-        sources.append(_source_entry(run, keys, config, results))
+        if "combined_from" in results:
+            sources.extend(_inherited_entries(run, taken, results["combined_from"]))
+        else:
+            sources.append(_source_entry(run, [key for key, _ in taken], config, results))
     devices = sorted({s["device"] for s in sources})
     device = records[0][2]["device"] if len(devices) == 1 else {"label": "; ".join(devices)}
     found_keys = {r["key"] for r in rows}

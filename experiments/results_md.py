@@ -10,9 +10,10 @@ with no numbers.
 
 Run folders hold checkpoints and stay outside git, so `--archive DIR` first copies each finished
 run's record (results.json, config.json, phases.json, and each row's metrics_seed*.json with its
-per-epoch history; machine paths shortened) into DIR/<run>/ and writes the file from those
-copies: with DIR in git, RESULTS.md can be regenerated on any checkout
-(`python -m experiments.results_md results/* --notes docs/results_notes.md`).
+per-epoch history and its row_result.json; machine paths shortened) into DIR/<run>/ and writes
+the file from those copies: with DIR in git, RESULTS.md can be regenerated on any checkout
+(`python -m experiments.results_md results/* --notes docs/results_notes.md`), and an archived
+record's rows can be taken by `--reuse` or `experiments.combine_runs --reuse` like a run's.
 """
 
 from __future__ import annotations
@@ -72,7 +73,9 @@ def _portable(command: str) -> str:
 # An absolute path inside a string (a command, a dataset folder), not a ratio such as "N/mm".
 _ABSOLUTE_PATH = re.compile(r"(?<![\w.:<>~-])(?:~|/)[^\s'\"]*")
 RECORD_FILES = ("results.json", "config.json", "phases.json")
-ROW_RECORD_GLOB = "metrics_seed*.json"
+# Per row: the per-seed metrics, and the row's result with its fingerprint, so that an archived
+# record can stand in for the run with `--reuse` (a later session trains only the missing rows).
+ROW_RECORD_GLOBS = ("metrics_seed*.json", "row_result.json")
 
 
 def _portable_json(value):
@@ -107,11 +110,13 @@ def archive_run(run_dir: Path, archive_dir: Path) -> Path:
         if (run_dir / name).exists():
             write_json(target / name, _portable_json(read_json(run_dir / name)))
     # Each row's per-seed metrics (test metrics, split, per-epoch history: what the notes quote
-    # about training) are small; the checkpoints, predictions and plots stay in the run folder.
+    # about training) and result are small; the checkpoints, predictions and plots stay in the
+    # run folder.
     for folder in row_folders(run_dir):
-        for path in sorted(folder.glob(ROW_RECORD_GLOB)):
-            rel = path.relative_to(run_dir)
-            write_json(target / rel, _portable_json(read_json(path)))
+        for pattern in ROW_RECORD_GLOBS:
+            for path in sorted(folder.glob(pattern)):
+                rel = path.relative_to(run_dir)
+                write_json(target / rel, _portable_json(read_json(path)))
     return target
 
 

@@ -385,6 +385,24 @@ def test_combine_runs_gathers_rows_trained_as_separate_runs(held, table2_run, da
         results_md.main([str(combined), "--out", str(kept), "--archive", str(tmp_path / "r")]) == 0
     )
     assert kept.read_text().splitlines()[3:] == text.splitlines()[3:]
+    # The archived record stands in for the run: a later session that trains only the missing
+    # rows combines them with the archived ones.
+    archived = tmp_path / "r" / combined.name
+    argv = ["--out", str(tmp_path / "c0"), str(second), "--reuse", str(archived)]
+    assert run(combine_runs.main, argv)[0] == 0
+    again = read(tmp_path / "c0" / "results.json")
+    assert again["rows_not_run"] == []
+    held_row = next(r for r in again["rows"] if r["key"] == "held_out_object")
+    assert held_row["reused_from"] == "table2-combined/held_out_object"
+    # The row keeps the run that trained it (its command, packages), not the folder that held it.
+    assert [(e["run"], e["rows"]) for e in again["combined_from"]] == [
+        ("t2-rest", ["in_distribution", "one_shot"]),
+        ("t2-held", ["held_out_object"]),
+    ]
+    assert again["combined_from"][1]["versions"]["jax"] == "0.0-elsewhere"
+    assert held_row["per_seed"] == next(
+        r["per_seed"] for r in whole["rows"] if r["key"] == "held_out_object"
+    )
 
     # A missing row stays missing, or comes from --reuse: here the held-out run of heldout.py.
     code, _, err = run(combine_runs.main, ["--out", str(tmp_path / "c2"), str(second)])
@@ -510,10 +528,11 @@ def test_results_md_archive_keeps_portable_records_that_regenerate_the_same_file
         *seeds,
         "phases.json",
         "results.json",
+        "row_result.json",
     ]
     assert read(copy / seeds[1])["history"] == read(held["out"] / seeds[1])["history"]
     # No absolute path of this machine survives in the record (the dataset folder, the command).
-    for name in ("config.json", "results.json", "phases.json", *seeds):
+    for name in ("config.json", "results.json", "phases.json", "row_result.json", *seeds):
         text = (copy / name).read_text()
         assert str(tmp_path) not in text and str(held["out"].parent) not in text, name
     assert "<...>/tiny" in (copy / "config.json").read_text()
