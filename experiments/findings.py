@@ -82,6 +82,38 @@ FINDINGS = (
         TABLE_III["none"],
         TABLE_III["text_only"],
     ),
+    # "Removing either the visual or tactile content stream reduces mass accuracy [...] and
+    # increases stiffness MAPE [...]. Removing the visual content stream causes the largest
+    # decrease in friction-coefficient accuracy" (Ablation Studies).
+    Finding(
+        "visual_content_helps_all",
+        "the visual content stream helps all three tasks",
+        _sel(),
+        _sel(ablation="no_visual_content"),
+        MAIN,
+        TABLE_III["none"],
+        TABLE_III["no_visual_content"],
+    ),
+    Finding(
+        "tactile_content_helps_mass_stiffness",
+        "the tactile content stream helps mass and stiffness",
+        _sel(),
+        _sel(ablation="no_tactile_content"),
+        ("mass_acc", "stiffness_mape"),
+        TABLE_III["none"],
+        TABLE_III["no_tactile_content"],
+    ),
+    # "Removing tactile flow reduces mass and friction-coefficient accuracy [...] but improves
+    # stiffness MAPE": only the two classification tasks are claimed.
+    Finding(
+        "tactile_flow_helps_mass_friction",
+        "the tactile flow branch helps mass and friction",
+        _sel(),
+        _sel(ablation="no_tactile_flow"),
+        ("mass_acc", "friction_acc"),
+        TABLE_III["none"],
+        TABLE_III["no_tactile_flow"],
+    ),
     Finding(
         "gradnorm_vs_manual",
         "GradNorm beats equal manual weights on all three tasks",

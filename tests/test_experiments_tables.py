@@ -154,7 +154,55 @@ def test_findings_pair_only_rows_trained_alike():
         "ordinal_vs_ce",
         "no_flow_hurts_all",
         "text_helps_mass_stiffness",
+        "visual_content_helps_all",
+        "tactile_content_helps_mass_stiffness",
+        "tactile_flow_helps_mass_friction",
     }
+
+
+def test_content_and_flow_findings_read_the_papers_claims_by_hand():
+    # The paper's Table III by hand: without visual content 0.660 / 13.12% / 0.844 against
+    # 0.875 / 9.08% / 0.975; without tactile flow stiffness MAPE improves (8.54%), which the
+    # tactile-flow finding leaves out, so it still agrees.
+    paper = {f["key"]: f["paper"] for f in evaluate_findings([])}
+    visual = paper["visual_content_helps_all"]["comparison"]
+    assert [(visual[m]["better"], visual[m]["worse"]) for m in visual] == [
+        (0.875, 0.660),
+        (9.08, 13.12),
+        (0.975, 0.844),
+    ]
+    assert set(paper["tactile_flow_helps_mass_friction"]["comparison"]) == {
+        "mass_acc",
+        "friction_acc",
+    }
+    # Our rows: a model without visual content that is better on mass does not agree.
+    base = {
+        "protocol": "held_out_object",
+        "head": "ordinal",
+        "weighting": "gradnorm",
+        "std": dict.fromkeys(TABLE_COLUMNS, 0.01),
+    }
+    ours = {
+        **base,
+        "ablation": "none",
+        "mean": dict.fromkeys(TABLE_COLUMNS, 0.5) | {"mass_acc": 0.67, "stiffness_mape": 544.0},
+        "payload_flat": {"model.ablation": "none", "train.epochs": 30},
+        "source": "ours",
+    }
+    no_visual = {
+        **base,
+        "ablation": "no_visual_content",
+        "mean": dict.fromkeys(TABLE_COLUMNS, 0.5) | {"mass_acc": 0.90, "stiffness_mape": 260.0},
+        "payload_flat": {"model.ablation": "no_visual_content", "train.epochs": 30},
+        "source": "no_visual",
+    }
+    found = {f["key"]: f for f in evaluate_findings([ours, no_visual])}
+    (pair,) = found["visual_content_helps_all"]["ours"]
+    assert (pair["better"], pair["worse"]) == ("ours", "no_visual")
+    assert pair["verdict"] == "does not agree"
+    assert not pair["comparison"]["mass_acc"]["beats"]
+    assert not pair["comparison"]["mass_acc"]["within_spread"]
+    assert found["tactile_content_helps_mass_stiffness"]["ours"] == []
 
 
 def test_table_scripts_run_the_papers_rows_by_default():
