@@ -124,29 +124,27 @@ def test_findings_compare_in_each_metrics_direction():
         assert f["ours"] == []
 
 
-def test_findings_pair_only_rows_trained_alike():
-    base = {
+def _finding_row(source, payload, head="ordinal", ablation="none", std=0.0, **means):
+    """A finished row as evaluate_findings reads it: every column 0.5 except `means`."""
+    return {
         "protocol": "held_out_object",
-        "ablation": "none",
-        "head": "ordinal",
+        "ablation": ablation,
+        "head": head,
         "weighting": "gradnorm",
-        "std": dict.fromkeys(TABLE_COLUMNS, 0.0),
-        "payload_flat": {"model.ablation": "none", "train.epochs": 6, "seeds": [0, 1, 2]},
+        "mean": dict.fromkeys(TABLE_COLUMNS, 0.5) | means,
+        "std": dict.fromkeys(TABLE_COLUMNS, std),
+        "payload_flat": payload,
+        "source": source,
     }
-    ours = {**base, "mean": dict.fromkeys(TABLE_COLUMNS, 0.5) | {"mass_acc": 0.8}, "source": "ours"}
-    ce = {
-        **base,
-        "head": "ce",
-        "mean": dict.fromkeys(TABLE_COLUMNS, 0.5) | {"mass_acc": 0.6},
-        "payload_flat": {**base["payload_flat"], "model.head": "ce"},
-        "source": "ce",
-    }
-    ce_longer = {
-        **ce,
-        "payload_flat": {**ce["payload_flat"], "train.epochs": 30},
-        "source": "ce30",
-        "mean": dict.fromkeys(TABLE_COLUMNS, 0.5) | {"mass_acc": 0.9},
-    }
+
+
+def test_findings_pair_only_rows_trained_alike():
+    payload = {"model.ablation": "none", "train.epochs": 6, "seeds": [0, 1, 2]}
+    ours = _finding_row("ours", payload, mass_acc=0.8)
+    ce = _finding_row("ce", {**payload, "model.head": "ce"}, head="ce", mass_acc=0.6)
+    ce_longer = _finding_row(
+        "ce30", {**payload, "model.head": "ce", "train.epochs": 30}, head="ce", mass_acc=0.9
+    )
     found = {f["key"]: f for f in evaluate_findings([ours, ce, ce_longer])}
     pairs = found["ordinal_vs_ce"]["ours"]
     assert [(p["better"], p["worse"], p["verdict"]) for p in pairs] == [("ours", "ce", "agrees")]
@@ -176,26 +174,17 @@ def test_content_and_flow_findings_read_the_papers_claims_by_hand():
         "friction_acc",
     }
     # Our rows: a model without visual content that is better on mass does not agree.
-    base = {
-        "protocol": "held_out_object",
-        "head": "ordinal",
-        "weighting": "gradnorm",
-        "std": dict.fromkeys(TABLE_COLUMNS, 0.01),
-    }
-    ours = {
-        **base,
-        "ablation": "none",
-        "mean": dict.fromkeys(TABLE_COLUMNS, 0.5) | {"mass_acc": 0.67, "stiffness_mape": 544.0},
-        "payload_flat": {"model.ablation": "none", "train.epochs": 30},
-        "source": "ours",
-    }
-    no_visual = {
-        **base,
-        "ablation": "no_visual_content",
-        "mean": dict.fromkeys(TABLE_COLUMNS, 0.5) | {"mass_acc": 0.90, "stiffness_mape": 260.0},
-        "payload_flat": {"model.ablation": "no_visual_content", "train.epochs": 30},
-        "source": "no_visual",
-    }
+    ours = _finding_row(
+        "ours", {"model.ablation": "none"}, std=0.01, mass_acc=0.67, stiffness_mape=544.0
+    )
+    no_visual = _finding_row(
+        "no_visual",
+        {"model.ablation": "no_visual_content"},
+        ablation="no_visual_content",
+        std=0.01,
+        mass_acc=0.90,
+        stiffness_mape=260.0,
+    )
     found = {f["key"]: f for f in evaluate_findings([ours, no_visual])}
     (pair,) = found["visual_content_helps_all"]["ours"]
     assert (pair["better"], pair["worse"]) == ("ours", "no_visual")
