@@ -211,7 +211,58 @@ def test_content_digest_sees_the_data_not_the_file_bytes(tmp_path):
     F.write_objects_table(tmp_path / "csv", [_object_row(0, friction_std=0.2)])
     assert content_digest(tmp_path / "csv", 0) != d
 
+    # The whole is sha256 over objects.csv's digest and then each episode's, in sorted id order.
+    whole = hashlib.sha256(bytes.fromhex(d["objects_sha256"]))
+    for episode_id in sorted(d["per_episode"]):
+        whole.update(bytes.fromhex(d["per_episode"][episode_id]))
+    assert whole.hexdigest() == d["sha256"]
+    objects_bytes = (tmp_path / "gz" / "objects.csv").read_bytes()
+    assert d["objects_sha256"] == hashlib.sha256(objects_bytes).hexdigest()
+
     (tmp_path / "gz" / "objects.csv").unlink()
     with pytest.raises(F.DatasetError, match="objects.csv: file: missing"):
         content_digest(tmp_path / "gz", 0)
     assert main([str(tmp_path / "raw"), "--processes", "0"]) == 0
+
+
+def test_content_digest_names_the_episodes_that_differ(tmp_path, capsys):
+    from data_pipeline.content_digest import main
+
+    def dataset(folder, tactile_of_trial_1=None, n=3):
+        F.write_objects_table(folder, [_object_row(0)])
+        for i in range(n):
+            eid = f"mug-vertical-0{i}"
+            attrs = {**_episode()["attrs"], "episode_id": eid, "trial": i}
+            changed = i == 1 and tactile_of_trial_1 is not None
+            extra = {"tactile": tactile_of_trial_1} if changed else {}
+            F.write_episode(F.episode_path(folder, eid), **_episode(seed=i, attrs=attrs, **extra))
+
+    tactile = _episode(seed=1)["tactile"].copy()
+    tactile[0, 0, 0] ^= 1
+    dataset(tmp_path / "a")
+    dataset(tmp_path / "b", tactile_of_trial_1=tactile)
+    dataset(tmp_path / "c", n=2)
+    listing = tmp_path / "a.json"
+    assert main([str(tmp_path / "a"), "--processes", "0", "--write", str(listing)]) == 0
+    written = json.loads(listing.read_text())
+    assert sorted(written["per_episode"]) == [f"mug-vertical-0{i}" for i in range(3)]
+    capsys.readouterr()
+
+    # Against a folder and against the file written on "another machine": the same answer.
+    for other in (tmp_path / "a", listing):
+        assert main([str(tmp_path / "a"), "--processes", "0", "--against", str(other)]) == 0
+        assert "same content" in capsys.readouterr().out
+    for other in (tmp_path / "a", listing):
+        assert main([str(tmp_path / "b"), "--processes", "0", "--against", str(other)]) == 1
+        out = capsys.readouterr().out
+        assert "objects.csv: same" in out and "episodes that differ: 1 of the 3 in both" in out
+        assert "  mug-vertical-01" in out and "mug-vertical-00" not in out.split("against")[1]
+    assert main([str(tmp_path / "c"), "--processes", "0", "--against", str(listing)]) == 1
+    out = capsys.readouterr().out
+    assert "episodes that differ: 0 of the 2 in both" in out
+    assert "only in the other: 1 (first: mug-vertical-02)" in out
+
+    listing.write_text(json.dumps({"sha256": "x"}))
+    assert main([str(tmp_path / "a"), "--processes", "0", "--against", str(listing)]) == 1
+    err = capsys.readouterr().err
+    assert f"{listing}: per_episode: missing (expected a file written by --write)" in err
