@@ -11,8 +11,8 @@ attributes by sorted name, episodes by sorted id.
 
 When two digests differ, `--write FILE` keeps every episode's digest (JSON) and `--against OTHER`
 (another dataset folder, or a file written by `--write` on another machine) says which episodes
-differ: a few of them point at simulation that diverged late, all of them at a different
-catalogue or labels.
+differ and whether objects.csv (the catalogue and its measured labels) does, which says where two
+generators parted.
 """
 
 from __future__ import annotations
