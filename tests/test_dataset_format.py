@@ -261,6 +261,9 @@ def test_content_digest_names_the_episodes_that_differ(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "episodes that differ: 0 of the 2 in both" in out
     assert "only in the other: 1 (first: mug-vertical-02)" in out
+    F.write_objects_table(tmp_path / "c", [_object_row(0, friction_std=0.2)])
+    assert main([str(tmp_path / "c"), "--processes", "0", "--against", str(listing)]) == 1
+    assert "objects.csv: differs" in capsys.readouterr().out
 
     listing.write_text(json.dumps({"sha256": "x"}))
     assert main([str(tmp_path / "a"), "--processes", "0", "--against", str(listing)]) == 1
