@@ -33,6 +33,7 @@ from data_pipeline.dataset_format import (
     OBJECTS_FILE,
     DatasetError,
     Problem,
+    atomic_write_bytes,
     episode_path,
     list_episode_ids,
     read_episode,
@@ -175,9 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(f"{result['sha256']}  {result['episodes']} episodes + {OBJECTS_FILE}  {args.dataset_dir}")
     if args.write is not None:
-        tmp = args.write.with_name(args.write.name + ".tmp")
-        tmp.write_text(json.dumps(result, indent=1, sort_keys=True))
-        os.replace(tmp, args.write)
+        atomic_write_bytes(args.write, json.dumps(result, indent=1, sort_keys=True).encode())
     if other is None:
         return 0
     comparison = compare_digests(result, other)
