@@ -43,8 +43,7 @@ def cost(
     step, states, batch_s = setup(
         preset, num_seeds, dtype, batch, {**overrides, "ablation": ablation}, seed_loop
     )
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), (states, batch_s))
-    lowered = step.lower(*abstract)
+    lowered = step.lower(states, batch_s)  # only shapes and dtypes are read
     compiled = lowered.compile()
     memory = compiled.memory_analysis()
     windows = num_seeds * batch
