@@ -329,7 +329,7 @@ def _use_compile_cache(out: Path) -> None:
 
 def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | None = None, progress: bool = True,
              write_figs: bool = True, compile_cache: bool = True, write_processes: int | None = None,
-             sim_processes: int = 1) -> dict:
+             sim_processes: int = 1, measure_alongside: bool = False) -> dict:
     """Generate (or resume) a dataset in `out_dir`; returns a summary dict.
 
     write_processes: worker processes compressing and writing the episode files while the next
@@ -338,6 +338,8 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
     sim_processes: processes simulating the episodes' physics batches side by side, on XLA's CPU
       backend only (one XLA CPU process keeps about one core busy). The files are the same as with
       one process. The measurements run in this process, meanwhile if a core is left over.
+    measure_alongside: with one simulating process too, simulate the episodes in a spawned worker
+      while this process measures, if a core is left over (CPU backend only; same files).
     """
     if sim_processes < 1:
         raise ValueError(f"sim_processes must be >= 1, got {sim_processes}")
@@ -368,7 +370,8 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
         # The episodes depend on the catalogue, not on the measured labels: with a core to spare
         # the workers start on them while this process measures. (Without one, three processes on
         # two cores took 595 s for the paper preset, measuring first 549 s.)
-        overlap = sim_processes > 1 and (os.cpu_count() or 1) > sim_processes
+        workers = sim_processes > 1 or (measure_alongside and not gpu)
+        overlap = workers and (os.cpu_count() or 1) > sim_processes
         start_shards = functools.partial(
             _start_shards, out, preset, seed, batch, write_processes, compile_cache, sim_processes
         )
@@ -442,6 +445,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sim-processes", type=int, default=1,
                         help="processes simulating episodes side by side, CPU backend only (default 1); "
                         "the files are the same as with one")
+    parser.add_argument("--measure-alongside", action="store_true",
+                        help="with one simulating process too, simulate in a worker while this process "
+                        "measures, if a core is left over (CPU backend only; the same files)")
     args = parser.parse_args(argv)
     if args.sim_processes < 1:
         parser.error(f"--sim-processes must be >= 1, got {args.sim_processes}")
@@ -449,7 +455,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--write-processes must be >= 0, got {args.write_processes}")
     summary = generate(args.out, args.preset, args.seed, args.batch, progress=not args.quiet,
                        write_figs=not args.no_figures, compile_cache=not args.no_compile_cache,
-                       write_processes=args.write_processes, sim_processes=args.sim_processes)
+                       write_processes=args.write_processes, sim_processes=args.sim_processes,
+                       measure_alongside=args.measure_alongside)
     print_summary(summary)
     return 0 if summary["unplaced"] == 0 else 1
 

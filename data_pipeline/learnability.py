@@ -91,6 +91,12 @@ def tactile_features(tactile_T180x40: np.ndarray, contact_index: int) -> np.ndar
     )
 
 
+def has_appearance(rows: list[dict]) -> bool:
+    """Whether every object has the appearance columns the appearance probe reads (a real rig's
+    objects table may have none: docs/dataset.md)."""
+    return all(str(r.get("appearance_size_mm", "")).strip() for r in rows)
+
+
 def appearance_features(rows: list[dict]) -> dict[str, np.ndarray]:
     """object_id -> appearance feature vector (one-hot categories, log sizes and volume)."""
     vocab = {c: sorted({str(r.get(c, "")) for r in rows}) for c in APPEARANCE_CATEGORICAL}
@@ -125,7 +131,8 @@ def episode_table(dataset_dir: str | Path, windows: bool = False):
     rows = read_objects_table(dataset_dir)
     by_id = {r["object_id"]: r for r in rows}
     ontology = read_ontology(dataset_dir)
-    looks = appearance_features(rows)
+    # Without appearance columns the appearance rows are empty (0 features) and not probed.
+    looks = appearance_features(rows) if has_appearance(rows) else None
     xt, xa, ym, yf, groups, stiffness = [], [], [], [], [], []
     for eid in list_episode_ids(dataset_dir):
         ep = read_episode(episode_path(dataset_dir, eid), fields=("tactile",))
@@ -139,7 +146,7 @@ def episode_table(dataset_dir: str | Path, windows: bool = False):
             rows_t = [tactile_features(tactile, contact)]
         for features in rows_t:
             xt.append(np.concatenate([features, [protocol]]))
-            xa.append(np.concatenate([looks[obj["object_id"]], [protocol]]))
+            xa.append(np.concatenate([looks[obj["object_id"]], [protocol]]) if looks else [])
             ym.append(int(ontology.mass_class(obj["mass_g_mean"])))
             yf.append(int(ontology.friction_class(obj["friction_mean"])))
             groups.append(obj["object_id"])
@@ -221,7 +228,53 @@ def heldout_stiffness(
     return {"pearson_r_log": r, "mape": mape}
 
 
-OBJECT_PROTOCOLS = ("held_out_object", "one_shot")  # splits whose test sets are whole objects
+# splits whose test sets are whole objects
+OBJECT_PROTOCOLS = ("held_out_object", "one_shot", "object_cv")
+
+
+def split_predictions(
+    X: np.ndarray | None,
+    ym: np.ndarray,
+    yf: np.ndarray,
+    stiffness: np.ndarray,
+    train: np.ndarray,
+    test: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """One split's predictions for its test rows from one feature set `X` `(E, F)` (None: the
+    majority class and the constant mean log stiffness of the training rows): "mass", "friction"
+    classes and "stiffness" in N/mm; train, test: row indices."""
+    out = {}
+    for name, y in (("mass", ym), ("friction", yf)):
+        # A training set of one class (small datasets, a fold) admits no classifier: predict it.
+        if X is None or np.unique(y[train]).size < 2:
+            out[name] = np.full(test.size, np.bincount(y[train]).argmax())
+        else:
+            out[name] = _classifier().fit(X[train], y[train]).predict(X[test])
+    log_k = np.log(stiffness)
+    if X is None:
+        log_pred = np.full(test.size, log_k[train].mean())
+    else:
+        log_pred = _regressor().fit(X[train], log_k[train]).predict(X[test])
+    out["stiffness"] = np.exp(log_pred)
+    return out
+
+
+def prediction_scores(
+    predictions: dict[str, np.ndarray],
+    ym: np.ndarray,
+    yf: np.ndarray,
+    stiffness: np.ndarray,
+    test: np.ndarray,
+) -> dict[str, float]:
+    """The results tables' metrics of predictions for rows `test`."""
+    from vitacphys_jax import metrics
+
+    return {
+        "mass_acc": metrics.accuracy(ym[test], predictions["mass"]),
+        "friction_acc": metrics.accuracy(yf[test], predictions["friction"]),
+        "stiffness_pearson_r": metrics.pearson_r(stiffness[test], predictions["stiffness"]),
+        "stiffness_mape": metrics.mape(stiffness[test], predictions["stiffness"]),
+    }
 
 
 def split_scores(
@@ -232,26 +285,61 @@ def split_scores(
     train: np.ndarray,
     test: np.ndarray,
 ) -> dict[str, float]:
-    """One split's scores of one feature set `X` `(E, F)` (None: the majority class and the
-    constant mean log stiffness of the training rows); train, test: row indices."""
-    from vitacphys_jax import metrics
+    """One split's scores of one feature set (see `split_predictions`)."""
+    predictions = split_predictions(X, ym, yf, stiffness, train, test)
+    return prediction_scores(predictions, ym, yf, stiffness, test)
 
-    out = {}
-    for name, y in (("mass_acc", ym), ("friction_acc", yf)):
-        if X is None:
-            pred = np.full(test.size, np.bincount(y[train]).argmax())
+
+PROBE_FEATURES = ("tactile", "appearance", "baseline")
+
+
+def split_probe_rows(
+    dataset_dir: str | Path,
+    protocol: str = "held_out_object",
+    seeds: tuple[int, ...] = (0, 1, 2),
+    windows: bool = True,
+    ood: str = "exclude",
+    folds: int | None = None,
+) -> dict[str, list[dict]]:
+    """The probes on the experiments' splits: {feature set: [scores of each seed]}.
+
+    With protocol "object_cv" and `folds` K, a seed's scores are those of the pooled test rows of
+    its K folds (every object once), as the models' are (experiments.cross_validation).
+
+    Feature sets PROBE_FEATURES: "tactile", "appearance" (left out when the objects table has no
+    appearance columns) and "baseline" (majority class, constant stiffness). Rows are assigned by
+    object, so only object-level protocols (OBJECT_PROTOCOLS) apply; the split of seed s is the
+    model's (`make_split(protocol, objects, ..., s, ood)`).
+    """
+    from data_pipeline.splits import make_split
+
+    if protocol not in OBJECT_PROTOCOLS:
+        raise ValueError(
+            f"protocol={protocol!r}: the probe splits by object, use {OBJECT_PROTOCOLS}"
+        )
+    xt, xa, ym, yf, groups, stiffness = episode_table(dataset_dir, windows)
+    objects = read_objects_table(dataset_dir)
+    features = dict(zip(PROBE_FEATURES, (xt, xa, None)))
+    if xa.shape[-1] == 0:
+        del features["appearance"]
+    if (protocol == "object_cv") != (folds is not None):
+        raise ValueError(f"folds={folds!r}: folds are given exactly for protocol 'object_cv'")
+    per_seed: dict[str, list[dict]] = {name: [] for name in features}
+    for seed in seeds:
+        # Rows in place of episodes: an object-level split selects every row of its objects.
+        if folds is None:
+            splits = [make_split(protocol, objects, groups, seed, ood)]
         else:
-            pred = _classifier().fit(X[train], y[train]).predict(X[test])
-        out[name] = metrics.accuracy(y[test], pred)
-    log_k = np.log(stiffness)
-    if X is None:
-        log_pred = np.full(test.size, log_k[train].mean())
-    else:
-        log_pred = _regressor().fit(X[train], log_k[train]).predict(X[test])
-    pred_k = np.exp(log_pred)
-    out["stiffness_pearson_r"] = metrics.pearson_r(stiffness[test], pred_k)
-    out["stiffness_mape"] = metrics.mape(stiffness[test], pred_k)
-    return out
+            splits = [
+                make_split(protocol, objects, groups, seed, ood, fold=f, folds=folds)
+                for f in range(folds)
+            ]
+        test = np.concatenate([s.test for s in splits])
+        for name, X in features.items():
+            parts = [split_predictions(X, ym, yf, stiffness, s.train, s.test) for s in splits]
+            pooled = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+            per_seed[name].append(prediction_scores(pooled, ym, yf, stiffness, test))
+    return per_seed
 
 
 def split_probe(
@@ -260,37 +348,28 @@ def split_probe(
     seeds: tuple[int, ...] = (0, 1, 2),
     windows: bool = True,
 ) -> dict:
-    """The probes on the experiments' splits: {feature set: {metric: (mean, std over seeds)}}.
-
-    Feature sets "tactile", "appearance" and "baseline" (majority class, constant stiffness).
-    Rows are assigned by object, so only object-level protocols (OBJECT_PROTOCOLS) apply.
-    """
-    from data_pipeline.splits import make_split
+    """`split_probe_rows` as {feature set: {metric: (mean, std over seeds)}}."""
     from vitacphys_jax import metrics
 
-    if protocol not in OBJECT_PROTOCOLS:
-        raise ValueError(
-            f"protocol={protocol!r}: the probe splits by object, use {OBJECT_PROTOCOLS}"
-        )
-    xt, xa, ym, yf, groups, stiffness = episode_table(dataset_dir, windows)
-    objects = read_objects_table(dataset_dir)
-    per_seed: dict[str, list[dict]] = {"tactile": [], "appearance": [], "baseline": []}
-    for seed in seeds:
-        # Rows in place of episodes: an object-level split selects every row of its objects.
-        split = make_split(protocol, objects, groups, seed)
-        for name, X in (("tactile", xt), ("appearance", xa), ("baseline", None)):
-            per_seed[name].append(split_scores(X, ym, yf, stiffness, split.train, split.test))
-    return {name: metrics.aggregate_seeds(rows) for name, rows in per_seed.items()}
+    rows = split_probe_rows(dataset_dir, protocol, seeds, windows)
+    return {name: metrics.aggregate_seeds(r) for name, r in rows.items()}
 
 
 def probe(dataset_dir: str | Path, folds: int = 5, windows: bool = False) -> dict:
     xt, xa, ym, yf, groups, stiffness = episode_table(dataset_dir, windows)
     result = {"rows": len(ym), "objects": len(np.unique(groups))}
+    looks = xa.shape[-1] > 0  # no appearance columns: appearance is not probed (NaN)
+    nan = {"pearson_r_log": float("nan"), "mape": float("nan")}
     for name, y in (("mass", ym), ("friction", yf)):
         result[f"{name}_tactile"] = heldout_accuracy(xt, y, groups, folds)
-        result[f"{name}_appearance"] = heldout_accuracy(xa, y, groups, folds)
+        result[f"{name}_appearance"] = (
+            heldout_accuracy(xa, y, groups, folds) if looks else float("nan")
+        )
         result[f"{name}_majority"] = float(np.bincount(y).max() / len(y))
     for name, X in (("tactile", xt), ("appearance", xa), ("constant", None)):
+        if name == "appearance" and not looks:
+            result["stiffness_appearance"] = nan
+            continue
         result[f"stiffness_{name}"] = heldout_stiffness(X, stiffness, groups, folds)
     return result
 

@@ -1,13 +1,21 @@
-"""Seeded data splits for the three evaluation protocols (paper: "Evaluation Protocol").
+"""Seeded data splits for the paper's three evaluation protocols ("Evaluation Protocol"), and ours.
 
 - in_distribution: episodes of all objects shuffled and cut ~8:1:1 (an object's episodes may land
   in every subset);
 - held_out_object: within each category, objects are allocated to train / val / test by the
   integer allocation closest to 8:1:1 with at least one object in each subset;
-- one_shot: one random object per category trains; every other object is tested (no val).
+- one_shot: one random object per category trains; every other object is tested (no val);
+- object_cv (ours, not the paper's): object-level K-fold cross-validation. Each category's objects
+  (sorted by id, shuffled by the seed) are dealt round-robin into K folds, the dealing going on
+  from one category to the next, so that each category is spread over the folds as evenly as
+  possible (counts differ by at most one) and so are the folds' sizes. Fold f is the test set;
+  validation takes one object per category from the folds after f (f+1, f+2, ... mod K: the first
+  that holds one of the category, its first-dealt object), so model selection stays possible;
+  every other object trains. Over the K folds of a seed every non-OOD object is tested once.
 
 Objects with an `ood_pair` tag are reserved for the out-of-distribution evaluation: with
-`ood="exclude"` (default) they are in no subset, with `ood="test"` all their episodes join test.
+`ood="exclude"` (default) they are in no subset, with `ood="test"` all their episodes join test
+(under object_cv, the test set of fold 0 only, so that a seed's folds test every object once).
 The same (protocol, seed, objects, episodes) always gives the same split; objects are sorted by id
 before any random choice, so the row order of objects.csv does not matter.
 """
@@ -19,14 +27,18 @@ from typing import Sequence
 
 import numpy as np
 
-SPLIT_PROTOCOLS = ("in_distribution", "held_out_object", "one_shot")
+OBJECT_CV = "object_cv"
+# object_cv last: a protocol's index seeds its random stream, so the others' splits stay as they were
+SPLIT_PROTOCOLS = ("in_distribution", "held_out_object", "one_shot", OBJECT_CV)
+DEFAULT_FOLDS = 5
 OOD_MODES = ("exclude", "test")
 RATIO = (0.8, 0.1, 0.1)
 
 
 @dataclasses.dataclass(frozen=True)
 class Split:
-    """Episode indices (sorted int64 arrays) and object ids (sorted tuples) per subset."""
+    """Episode indices (sorted int64 arrays) and object ids (sorted tuples) per subset; `fold` of
+    `folds` for object_cv (None for the other protocols)."""
 
     protocol: str
     seed: int
@@ -37,10 +49,18 @@ class Split:
     val_objects: tuple[str, ...]
     test_objects: tuple[str, ...]
     ood_objects: tuple[str, ...]
+    fold: int | None = None
+    folds: int | None = None
 
     def __post_init__(self):
         if self.protocol not in SPLIT_PROTOCOLS:
             raise ValueError(f"protocol={self.protocol!r}, expected one of {SPLIT_PROTOCOLS}")
+        if self.protocol == OBJECT_CV:
+            _check_fold(self.fold, self.folds)
+        elif self.fold is not None or self.folds is not None:
+            raise ValueError(
+                f"fold={self.fold!r}, folds={self.folds!r}: only the {OBJECT_CV} protocol has folds"
+            )
 
     def summary(self) -> dict:
         return {
@@ -50,6 +70,13 @@ class Split:
             }
             for name in ("train", "val", "test")
         }
+
+
+def _check_fold(fold, folds) -> None:
+    if isinstance(folds, bool) or not isinstance(folds, int) or folds < 2:
+        raise ValueError(f"folds={folds!r}, expected an int >= 2 (object-level cross-validation)")
+    if isinstance(fold, bool) or not isinstance(fold, int) or not 0 <= fold < folds:
+        raise ValueError(f"fold={fold!r}, expected an int in [0, {folds - 1}] (folds={folds})")
 
 
 def held_out_allocation(n_objects: int, category: str = "?") -> tuple[int, int, int]:
@@ -101,7 +128,7 @@ def _episodes_of(episode_object_ids: np.ndarray, object_ids) -> np.ndarray:
 
 
 def _finish(
-    protocol, seed, train_ids, val_ids, test_ids, ood_ids, episode_object_ids, ood
+    protocol, seed, train_ids, val_ids, test_ids, ood_ids, episode_object_ids, ood, **folds
 ) -> Split:
     if ood == "test":
         test_ids = list(test_ids) + list(ood_ids)
@@ -115,6 +142,7 @@ def _finish(
         val_objects=tuple(sorted(val_ids)),
         test_objects=tuple(sorted(test_ids)),
         ood_objects=tuple(ood_ids),
+        **folds,
     )
 
 
@@ -186,8 +214,90 @@ def in_distribution_split(objects, episode_object_ids, seed: int, ood: str = "ex
     )
 
 
+def deal_folds(by_category: dict[str, list[str]], seed: int, folds: int) -> list[list[str]]:
+    """Per fold, its objects in dealing order: each category's ids (sorted, then shuffled by the
+    seed) dealt round-robin, categories in sorted order, the dealing going on where the previous
+    category stopped (so the folds' sizes, too, differ by at most one)."""
+    rng = _rng(OBJECT_CV, seed)
+    dealt: list[list[str]] = [[] for _ in range(folds)]
+    position = 0
+    for category in sorted(by_category):
+        ids = sorted(by_category[category])
+        for i in rng.permutation(len(ids)):
+            dealt[position % folds].append(ids[i])
+            position += 1
+    return dealt
+
+
+def _check_cv_sizes(by_category: dict[str, list[str]], folds: int) -> None:
+    """Every fold must test something and leave each category one validation and one training
+    object; the largest share of a category in one fold is ceil(n / folds)."""
+    total = sum(len(ids) for ids in by_category.values())
+    if total < folds:
+        raise ValueError(
+            f"folds={folds}: the object-level cross-validation needs at least one non-OOD object "
+            f"per fold, and the objects table has {total}"
+        )
+    for category, ids in sorted(by_category.items()):
+        n = len(ids)
+        left = n - -(-n // folds)
+        if left < 2:
+            raise ValueError(
+                f"category {category!r} has {n} object(s); with folds={folds} a test fold can "
+                f"leave {left} of them, and the object-level cross-validation needs at least 2 "
+                "(one for validation, one for training): use fewer folds"
+            )
+
+
+def object_cv_split(
+    objects,
+    episode_object_ids,
+    seed: int,
+    ood: str = "exclude",
+    *,
+    fold: int = 0,
+    folds: int = DEFAULT_FOLDS,
+) -> Split:
+    """Fold `fold` of the object-level K-fold cross-validation of split seed `seed` (module
+    docstring): its test objects, one validation object per category, the rest train."""
+    _check_fold(fold, folds)
+    by_category, ood_ids, episode_objects = _prepare(objects, episode_object_ids, ood)
+    _check_cv_sizes(by_category, folds)
+    dealt = deal_folds(by_category, seed, folds)
+    test = dealt[fold]
+    val = []
+    for category in sorted(by_category):
+        members = set(by_category[category])
+        for step in range(1, folds):
+            theirs = [o for o in dealt[(fold + step) % folds] if o in members]
+            if theirs:
+                val.append(theirs[0])
+                break
+    held = set(test) | set(val)
+    train = [o for ids in by_category.values() for o in ids if o not in held]
+    return _finish(
+        OBJECT_CV,
+        seed,
+        train,
+        val,
+        test,
+        ood_ids,
+        episode_objects,
+        ood if fold == 0 else "exclude",
+        fold=fold,
+        folds=folds,
+    )
+
+
 def make_split(
-    protocol: str, objects, episode_object_ids, seed: int, ood: str = "exclude"
+    protocol: str,
+    objects,
+    episode_object_ids,
+    seed: int,
+    ood: str = "exclude",
+    *,
+    fold: int | None = None,
+    folds: int | None = None,
 ) -> Split:
     """Dispatch on `protocol` (one of SPLIT_PROTOCOLS).
 
@@ -195,12 +305,27 @@ def make_split(
       objects: rows of objects.csv (`read_objects_table`); uses object_id, category, ood_pair.
       episode_object_ids: `(N,)` object id of every episode, in the device dataset's order.
       seed: split seed. ood: "exclude" or "test" for objects with an ood_pair tag.
+      fold, folds: object_cv only: which fold (default 0) of how many (default DEFAULT_FOLDS).
     """
     functions = {
         "in_distribution": in_distribution_split,
         "held_out_object": held_out_object_split,
         "one_shot": one_shot_split,
     }
+    if protocol == OBJECT_CV:
+        return object_cv_split(
+            objects,
+            episode_object_ids,
+            seed,
+            ood,
+            fold=0 if fold is None else fold,
+            folds=DEFAULT_FOLDS if folds is None else folds,
+        )
     if protocol not in functions:
         raise ValueError(f"protocol={protocol!r}, expected one of {SPLIT_PROTOCOLS}")
+    if fold is not None or folds is not None:
+        raise ValueError(
+            f"fold={fold!r}, folds={folds!r}: only the {OBJECT_CV} protocol has folds, "
+            f"not {protocol!r}"
+        )
     return functions[protocol](objects, episode_object_ids, seed, ood)

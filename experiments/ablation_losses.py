@@ -5,6 +5,8 @@
 Rows (paper order): manual (equal fixed weights), dwa (Dynamic Weight Averaging), cross_entropy
 (cross-entropy heads for mass and friction, GradNorm), ours (ordinal heads, GradNorm). Each row
 trains 3 seeds at once; rows resume independently (`--resume`). Outputs: runs/ablation_losses/.
+`--cv-folds K` runs every row under our object-level K-fold cross-validation instead (seeds x K
+models per row, experiments/cross_validation.py; outputs: runs/ablation_losses-cv/).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import sys
 
 from experiments.cli import ScriptSpec
+from experiments.cross_validation import cv_rows
 from experiments.runner import run_script
 from experiments.variants import TABLE4_ROWS, select_rows
 
@@ -20,12 +23,13 @@ SPEC = ScriptSpec(
     description="Table IV: multi-task loss weighting and loss functions (held-out-object protocol)",
     fixed=("protocol", "loss", "weighting"),
     multi_row=True,
+    cross_validation=True,
 )
 ROW_KEYS = tuple(r.key for r in TABLE4_ROWS)
 
 
 def rows(options):
-    return select_rows(TABLE4_ROWS, options.rows)
+    return cv_rows(select_rows(TABLE4_ROWS, options.rows), options.cv_folds)
 
 
 def main(argv: list[str] | None = None) -> int:

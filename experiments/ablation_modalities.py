@@ -5,6 +5,8 @@
 Rows (paper order): no_tactile_content, no_visual_content, no_visual_flow, no_tactile_flow,
 no_flow, text_only, no_text, ours. A removed stream is not built at all. Each row trains 3 seeds
 at once; rows resume independently (`--resume`). Outputs: runs/ablation_modalities/.
+`--cv-folds K` runs every row under our object-level K-fold cross-validation instead (seeds x K
+models per row, experiments/cross_validation.py; outputs: runs/ablation_modalities-cv/).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import sys
 
 from experiments.cli import ScriptSpec
+from experiments.cross_validation import cv_rows
 from experiments.runner import run_script
 from experiments.variants import TABLE3_ROWS, select_rows
 
@@ -20,12 +23,13 @@ SPEC = ScriptSpec(
     description="Table III: input-modality ablation (held-out-object protocol)",
     fixed=("protocol", "ablation"),
     multi_row=True,
+    cross_validation=True,
 )
 ROW_KEYS = tuple(r.key for r in TABLE3_ROWS)
 
 
 def rows(options):
-    return select_rows(TABLE3_ROWS, options.rows)
+    return cv_rows(select_rows(TABLE3_ROWS, options.rows), options.cv_folds)
 
 
 def main(argv: list[str] | None = None) -> int:

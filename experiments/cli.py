@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from vitacphys_jax.config import (
-    ABLATIONS,
+    ALL_ABLATIONS,
     SEED_LOOPS,
     TASK_WEIGHTINGS,
     ModelConfig,
@@ -38,6 +38,10 @@ TEST_PRESETS = ("tiny",)  # accepted, not advertised: for the test-suite's end-t
 # issued back to back"). The tiny preset keeps 2 so that the tests run the scanned path.
 DEFAULT_SCAN_STEPS = {"paper": 1, "cpu": 1, "tiny": 2}
 DEFAULT_EVAL_BATCH = {"paper": 128, "cpu": 64, "tiny": 8}
+# Seconds between end-of-epoch checkpoints (None: every epoch). A paper-preset state of 3 seeds is
+# about 2 GB: written after each epoch of 2 windows per episode, the writes took longer than the
+# epochs' steps on one H100 (results/heldout-paper: 660 s of training for about 52 s of steps).
+DEFAULT_CHECKPOINT_INTERVAL_S = {"paper": 120.0, "cpu": None, "tiny": None}
 INCOMPLETE_EXIT_CODE = 3  # the run stopped early (time budget); `--resume` continues it
 
 
@@ -49,6 +53,7 @@ class ScriptSpec:
     description: str
     fixed: tuple[str, ...] = ()  # option destinations this script sets itself
     multi_row: bool = False
+    cross_validation: bool = False  # takes --cv-folds (experiments.cross_validation)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +81,7 @@ class Options:
     reuse: tuple[Path, ...]  # run folders whose finished rows of the same settings are reused
     time_budget_s: float | None
     scan_steps: int
+    checkpoint_interval_s: float | None
     seed_loop: str  # config.SEED_LOOPS; how seeds run, not what they compute
     overrides: tuple[tuple[str, str, Any], ...]  # (section, field, value)
     describer: str
@@ -86,6 +92,7 @@ class Options:
     stop_after_epoch: int | None
     stop_after_steps: int | None
     argv: tuple[str, ...]
+    cv_folds: int | None = None  # object-level cross-validation folds (None: the paper's protocol)
 
 
 def default_preset() -> str:
@@ -109,6 +116,13 @@ def _non_negative_int(text: str) -> int:
     value = int(text)
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def _at_least_two(text: str) -> int:
+    value = int(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"must be >= 2 (folds), got {text}")
     return value
 
 
@@ -217,9 +231,9 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
     )
     model.add_argument(
         "--ablation",
-        choices=ABLATIONS,
+        choices=ALL_ABLATIONS,
         default=None,
-        help="input-modality ablation (rows of Table III)",
+        help="input-modality ablation (rows of Table III, and the diagnosis ladder's tactile rungs)",
     )
     model.add_argument(
         "--loss",
@@ -274,7 +288,7 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
         type=_non_negative_int,
         default=None,
         help="validation windows per episode for the per-epoch curves, evenly spaced; "
-        "0 = no validation (default: as training; 8 when training takes every window)",
+        "0 = no validation (default: as many as training samples, at most 4)",
     )
     run.add_argument(
         "--scan-steps",
@@ -290,6 +304,14 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
         "one program, or S calls of a single-seed program (serial) (auto: unrolled on a single "
         "device, the fastest on one GPU; serial needs about half its memory but is slower "
         "there); same results up to rounding, so a run may resume with another choice",
+    )
+    run.add_argument(
+        "--checkpoint-interval-s",
+        type=float,
+        default=None,
+        help="seconds between end-of-epoch checkpoints, 0 = after every epoch (default: 120 for "
+        "the paper preset, every epoch otherwise); the last epoch and any early stop always "
+        "write one",
     )
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
     run.add_argument(
@@ -310,6 +332,19 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
         choices=("in_distribution", "held_out_object", "one_shot"),
         default=None,
         help=argparse.SUPPRESS,
+    )
+    model.add_argument(
+        "--cv-folds",
+        type=_at_least_two,
+        default=None,
+        metavar="K",
+        help=(
+            "run every row under our object-level K-fold cross-validation instead of the "
+            "held-out-object protocol: seeds x K models, every non-OOD object tested once per "
+            "seed (experiments/README.md)"
+        )
+        if script.cross_validation
+        else argparse.SUPPRESS,
     )
     # Testing aids (interrupt a run at a chosen point, as a time budget would).
     run.add_argument(
@@ -338,12 +373,18 @@ def parse_options(argv: list[str] | None, script: ScriptSpec) -> Options:
             )
     if args.resume and args.overwrite:
         parser.error("--resume and --overwrite exclude each other")
+    if args.cv_folds is not None and not script.cross_validation:
+        parser.error(
+            f"--cv-folds: {script.name}.py has no cross-validation rows; use heldout.py, "
+            "ladder.py, ablation_modalities.py or ablation_losses.py"
+        )
     for run in args.reuse:
         if not (run / "config.json").is_file():
             parser.error(f"--reuse {run}: not a run folder (expected {run / 'config.json'})")
     preset = args.preset or default_preset()
     rows = tuple(r.strip() for r in args.rows.split(",") if r.strip()) if args.rows else None
-    env_out = Path("runs") / script.name
+    # a CV run goes beside the same script's held-out run, not into its folder
+    env_out = Path("runs") / (script.name + ("-cv" if args.cv_folds else ""))
     return Options(
         data=args.data,
         preset=preset,
@@ -366,6 +407,11 @@ def parse_options(argv: list[str] | None, script: ScriptSpec) -> Options:
         reuse=tuple(args.reuse),
         time_budget_s=args.time_budget_s,
         scan_steps=args.scan_steps or DEFAULT_SCAN_STEPS[preset],
+        checkpoint_interval_s=(
+            DEFAULT_CHECKPOINT_INTERVAL_S[preset]
+            if args.checkpoint_interval_s is None
+            else args.checkpoint_interval_s or None
+        ),
         seed_loop=args.seed_loop,
         overrides=tuple(args.overrides),
         describer=args.describer,
@@ -376,6 +422,7 @@ def parse_options(argv: list[str] | None, script: ScriptSpec) -> Options:
         stop_after_epoch=args.stop_after_epoch,
         stop_after_steps=args.stop_after_steps,
         argv=tuple(argv),
+        cv_folds=args.cv_folds,
     )
 
 

@@ -28,7 +28,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from experiments import ablation_losses, ablation_modalities, table2, tables
+from experiments import ablation_losses, ablation_modalities, cross_validation, table2, tables
 from experiments.cli import Options, parse_options
 from experiments.data_prep import DataIdentity
 from experiments.outputs import remove_run, run_config, table_head
@@ -204,7 +204,7 @@ def combine(
     write_json(out / "config.json", {**config, "combined": True, "combined_from": sources})
     results = {
         "script": script,
-        "title": module.SPEC.description,
+        "title": cross_validation.title(module.SPEC.description, options.cv_folds),
         "complete": True,
         "note": None,
         "command": command,

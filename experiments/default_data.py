@@ -2,8 +2,8 @@
 
 With no `--data`, the experiments use the simulated lab's default dataset
 (`python -m data_pipeline.generate --preset default`), kept in a cache folder outside the
-repository: `$VITACPHYS_CACHE/datasets/sim-default-v1`, or `~/.cache/vitacphys-jax/datasets/...`
-when VITACPHYS_CACHE is unset. It is generated into a sibling folder `.sim-default-v1.partial`
+repository: `$VITACPHYS_CACHE/datasets/sim-default-v2`, or `~/.cache/vitacphys-jax/datasets/...`
+when VITACPHYS_CACHE is unset. It is generated into a sibling folder `.sim-default-v2.partial`
 (the generator resumes there after an interruption) and renamed into place when complete, so a
 half-generated dataset is never used. Later runs reuse it, and its flow and text caches.
 """
@@ -13,7 +13,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-SIM_DEFAULT = "sim-default-v1"
+# The version names the generated data: it goes up whenever the generator would write other
+# episodes or labels for the same preset and seed, so that a cache of the old data is not reused
+# (v2: the 72-object catalogue and the posture's own PRNG keys in `env.Lab.sample_script`).
+SIM_DEFAULT = "sim-default-v2"
 
 
 def cache_root() -> Path:
@@ -43,7 +46,13 @@ def _generate(partial: Path, progress: bool) -> None:
 
     # compile_cache=False: the generator would point JAX's compilation cache into the folder
     # about to be renamed; the runner's own cache (enable_compilation_cache) is used instead.
-    generate.generate(partial, "default", progress=progress, compile_cache=False)
+    # One simulating process, in a worker while this process measures the labels (the episodes do
+    # not depend on them): same files, about 90 s less on 2 cores. Two simulating processes cost
+    # more in their own compilation than this preset's few physics batches gain (BENCHMARKS.md,
+    # "The CPU generator in several processes").
+    generate.generate(
+        partial, "default", progress=progress, compile_cache=False, measure_alongside=True
+    )
 
 
 def ensure_default_dataset(progress: bool = True, log=print) -> tuple[Path, str, bool]:

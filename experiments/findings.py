@@ -6,6 +6,12 @@ everything else they were trained with is the same (their config payloads agree 
 fields the finding varies). The verdict is computed from the means: "agrees" when every compared
 metric moves in the paper's direction, "does not agree" otherwise; a difference smaller than the
 larger of the two rows' seed std is flagged as within seed spread.
+
+Rows of our object-level cross-validation (protocol "object_cv", experiments.cross_validation)
+stand for the held-out-object protocol in the findings, and are paired only with each other.
+When both rows of such a pair have per-object scores (experiments.paired), each metric also gets
+the paired per-object difference with its confidence interval; it is "resolved" when the
+interval excludes 0, which replaces the seed-spread flag for these rows.
 """
 
 from __future__ import annotations
@@ -14,6 +20,8 @@ import dataclasses
 import math
 from collections.abc import Sequence
 
+from data_pipeline.splits import OBJECT_CV
+from experiments.paired import paired_comparison
 from experiments.paper_reference import TABLE_II, TABLE_III, TABLE_IV, PaperRow
 from experiments.tables import HIGHER_IS_BETTER
 
@@ -168,8 +176,14 @@ def verdict(comparison: dict) -> str:
     return "agrees" if all(c["beats"] for c in comparison.values()) else "does not agree"
 
 
+def _cv(row: dict) -> bool:
+    return row.get("protocol") == OBJECT_CV
+
+
 def _matches(row: dict, sel: dict) -> bool:
-    return all(row.get(k) == v for k, v in sel.items())
+    # a CV row answers the findings of the held-out-object protocol, whose objects it tests
+    protocol = "held_out_object" if _cv(row) else row.get("protocol")
+    return all((protocol if k == "protocol" else row.get(k)) == v for k, v in sel.items())
 
 
 def _comparable(a: dict, b: dict) -> bool:
@@ -182,7 +196,8 @@ def evaluate_findings(rows: Sequence[dict]) -> list[dict]:
     """For each finding: the paper's comparison, and every comparable pair among our rows.
 
     rows: finished rows with "protocol", "ablation", "head", "weighting", "mean", "std",
-    "payload_flat" (the row's config payload flattened) and "source" (where it came from).
+    "payload_flat" (the row's config payload flattened) and "source" (where it came from); CV
+    rows optionally "objects" (experiments.paired.load_per_object), for the paired intervals.
     """
     results = []
     for f in FINDINGS:
@@ -192,8 +207,12 @@ def evaluate_findings(rows: Sequence[dict]) -> list[dict]:
             if not _matches(a, f.better):
                 continue
             for b in rows:
-                if _matches(b, f.worse) and _comparable(a, b):
+                if _matches(b, f.worse) and _cv(a) == _cv(b) and _comparable(a, b):
                     c = compare(a["mean"], b["mean"], f.metrics, a["std"], b["std"])
+                    if _cv(a) and a.get("objects") and b.get("objects"):
+                        paired = paired_comparison(a["objects"], b["objects"], f.metrics)
+                        for m in f.metrics:
+                            c[m]["paired"] = paired[m]
                     ours.append(
                         {
                             "better": a["source"],

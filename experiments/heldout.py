@@ -6,6 +6,9 @@ Trains 3 seeds at once (each its own object split, initialisation and data order
 every window of the held-out test objects, and prints the Table II row (mean +- std) beside the
 paper's. `--ablation`, `--loss`, `--weighting` change one thing, as the paper's Tables III and IV
 do; `--help` lists every option. Outputs go to runs/heldout/ (see experiments/runner.py).
+`--cv-folds K` runs the row under our object-level K-fold cross-validation instead (seeds x K
+models, every non-OOD object tested once per seed, experiments/cross_validation.py; outputs:
+runs/heldout-cv/).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import sys
 
 from experiments.cli import ScriptSpec
+from experiments.cross_validation import cv_rows
 from experiments.runner import run_script
 from experiments.variants import protocol_rows
 
@@ -20,10 +24,13 @@ SPEC = ScriptSpec(
     name="heldout",
     description="Held-out-object protocol (Table II): unseen objects of seen categories",
     fixed=("protocol",),
+    cross_validation=True,
 )
+_held_out_rows = protocol_rows("held_out_object")
 
 
-rows = protocol_rows("held_out_object")
+def rows(options):
+    return cv_rows(_held_out_rows(options), options.cv_folds)
 
 
 def main(argv: list[str] | None = None) -> int:

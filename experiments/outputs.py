@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from experiments import tables
+from experiments.cross_validation import describe_split
+from experiments.paired import object_scores
 from experiments.run_record import (
     PhaseTimer,
     read_json,
@@ -62,9 +64,12 @@ def write_seed_outputs(
     history: list,
     data,
     steps_per_epoch: int,
+    selected_epochs: list[int] | None = None,
 ) -> None:
-    """metrics_seed<S>.json (test metrics, split, per-epoch history) and predictions_seed<S>.npz
-    (every test window: episode id, t, predictions and labels) of each seed."""
+    """metrics_seed<S>.json (test metrics, split, per-epoch history, the reported epoch when the
+    model was selected on validation) and predictions_seed<S>.npz (every test window: episode id,
+    t, predictions and labels) of each seed. Also each test object's scores ("per_object",
+    experiments.paired), and under the object-level CV the model's split seed and fold."""
     episode_ids = np.asarray(data.loaded.episodes.episode_id)
     for i, (seed, split) in enumerate(zip(seeds, splits)):
         keep = stacked["weight"][i] > 0
@@ -81,13 +86,28 @@ def write_seed_outputs(
                     "train_objects": split.train_objects,
                     "val_objects": split.val_objects,
                     "test_objects": split.test_objects,
+                    **describe_split(split),
                 },
+                # small (a few numbers per object), so archived records keep what the paired
+                # per-object analysis needs without the predictions
+                "per_object": object_scores(
+                    {k: preds[k][i][keep] for k in ("mass_class", "friction_class", "stiffness")},
+                    {
+                        "mass_class": data.host.mass_class[ep],
+                        "friction_class": data.host.friction_class[ep],
+                        "stiffness": data.host.stiffness[ep],
+                        "episode": ep,
+                    },
+                    data.host.object_id[ep],
+                ),
                 "steps_per_epoch": steps_per_epoch,
+                "selected_epoch": None if selected_epochs is None else selected_epochs[i],
                 "history": [
                     {
                         **h,
                         "train": {k: v[i] for k, v in h["train"].items()},
                         "val": h["val"][i] if h.get("val") else None,
+                        **({"selected": h["selected"][i]} if "selected" in h else {}),
                     }
                     for h in history
                 ],

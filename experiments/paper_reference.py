@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from data_pipeline.splits import OBJECT_CV
 from vitacphys_jax.metrics import TABLE_COLUMNS
 
 
@@ -140,8 +141,12 @@ def reference_row(
 
     The paper changes one thing at a time from "Ours" (ordinal heads, GradNorm, all modalities):
     the protocol (Table II), the modalities on held-out objects (Table III), or the loss on
-    held-out objects (Table IV). Any other combination has no published counterpart.
+    held-out objects (Table IV). Any other combination has no published counterpart. Our
+    object-level cross-validation ("object_cv") has none either: its nearest are the rows of the
+    paper's held-out-object protocol, which are returned (and printed as being for that protocol).
     """
+    if protocol == OBJECT_CV:
+        protocol = "held_out_object"
     changed = (ablation != "none") + (head != "ordinal") + (weighting != "gradnorm")
     if changed == 0:
         return TABLE_II.get(protocol)

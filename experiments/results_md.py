@@ -5,8 +5,9 @@
 For each finished run: its table (ours beside the paper's, paper layout), the command, the
 device (card, or CPU model and cores), the preset, seeds and epochs, the wall time and the
 dataset. Then the paper's findings, each checked against every comparable pair of our rows
-(experiments.findings): the verdict is computed, never typed. Unfinished runs are listed as such
-with no numbers.
+(experiments.findings): the verdict is computed, never typed; for pairs of rows of the object-level
+cross-validation with the paired per-object difference and its interval (experiments.paired, from
+the rows' metrics_seed*.json). Unfinished runs are listed as such with no numbers.
 
 Run folders hold checkpoints and stay outside git, so `--archive DIR` first copies each finished
 run's record (results.json, config.json, phases.json, and each row's metrics_seed*.json with its
@@ -24,8 +25,10 @@ import shlex
 import sys
 from pathlib import Path
 
-from experiments import tables
+from data_pipeline.splits import OBJECT_CV
+from experiments import paired, tables
 from experiments.findings import evaluate_findings
+from experiments.ladder_table import ladder_markdown
 from experiments.run_record import (
     flatten,
     read_json,
@@ -46,6 +49,10 @@ def _run_rows(run_dir: Path, results: dict, config: dict) -> list[dict]:
                 "payload_flat": flatten(payload),
                 "name": f"{run_dir.name}/{r['key']}",
                 "context": f"({results['preset']}, {results['device']['label']})",
+                # the per-object scores of a CV row, for the findings' paired intervals
+                "objects": paired.load_per_object(paired.row_folder(run_dir, r["key"]), r)
+                if r.get("protocol") == OBJECT_CV
+                else None,
             }
         )
     return rows
@@ -125,6 +132,13 @@ def _fmt(x, metric) -> str:
     return "n/a" if x is None else f"{x:.{decimals}f}"
 
 
+def _spread(c: dict) -> str:
+    """A CV pair's paired interval, else the seed-spread flag of the held-out protocol."""
+    if "paired" in c:
+        return f" ({paired.describe(c['paired'])})"
+    return " (within seed spread)" if c["within_spread"] else ""
+
+
 def _finding_lines(found: list[dict]) -> list[str]:
     lines = [
         "## The paper's findings, checked",
@@ -136,6 +150,18 @@ def _finding_lines(found: list[dict]) -> list[str]:
         ),
         "",
     ]
+    if any("paired" in c for f in found for o in f["ours"] for c in o["comparison"].values()):
+        lines[-1:] = [
+            "",
+            (
+                "For rows of our object-level cross-validation (every non-OOD object tested once "
+                "per seed), the paired per-object difference is the mean over objects of the "
+                "first row's score minus the second's (each object's score averaged over its "
+                f"windows and seeds), with a {round(paired.CONFIDENCE * 100)}% "
+                f"{paired.METHOD}; it is resolved when the interval excludes 0."
+            ),
+            "",
+        ]
     for f in found:
         metrics = ", ".join(f["metrics"])
         pc = f["paper"]["comparison"]
@@ -147,8 +173,7 @@ def _finding_lines(found: list[dict]) -> list[str]:
             lines.append("  - Ours: not run (no comparable pair of rows among the runs given).")
         for o in f["ours"]:
             nums = "; ".join(
-                f"{m} {_fmt(c['better'], m)} vs {_fmt(c['worse'], m)}"
-                + (" (within seed spread)" if c["within_spread"] else "")
+                f"{m} {_fmt(c['better'], m)} vs {_fmt(c['worse'], m)}" + _spread(c)
                 for m, c in o["comparison"].items()
             )
             lines.append(
@@ -171,6 +196,8 @@ def _run_section(run_dir: Path, results: dict, config: dict) -> list[str]:
             else "Experiment",
         )
     )
+    if results.get("probe"):  # the diagnosis ladder: its rungs beside the probe of its splits
+        lines += ["", ladder_markdown(results)]
     dataset = (
         f"- Dataset: {ds['kind']}, {ds['episodes']} episodes of {ds['objects']} objects "
         f"({ds['ood_objects']} in OOD pairs), {ds['windows']} windows, manifest sha256 "

@@ -31,7 +31,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from data_pipeline.dataset_format import DatasetError
-from experiments import plots
+from experiments import cross_validation, plots
 from experiments.cli import INCOMPLETE_EXIT_CODE, Options, ScriptSpec, base_configs, parse_options
 from experiments.data_prep import DataIdentity, PreparedData, prepare_data
 from experiments.default_data import enable_compilation_cache
@@ -69,7 +69,10 @@ from experiments.training import (
 from experiments.variants import Variant
 from vitacphys_jax.config import EXECUTION_FIELDS, ModelConfig, TrainConfig
 
-DEFAULT_VAL_CAP = 8  # validation windows per episode when training takes every window
+# Validation windows per episode: as many as training samples, at most this many. They draw the
+# curves (and pick the epoch with model_selection="val_loss"), not what is trained: more cost the
+# 2-core main job time and change no test number.
+DEFAULT_VAL_CAP = 4
 
 
 def log(message: str) -> None:
@@ -98,6 +101,27 @@ def _paper_for(variant: Variant, model: ModelConfig, train: TrainConfig) -> dict
     return {"table": ref.table, "label": ref.label, "mean": ref.mean, "std": ref.std}
 
 
+# Config fields added after runs were archived: at their default they stay out of the payload,
+# so that those runs' fingerprints (and `--reuse` of their rows) stay valid; set, they enter it.
+LATER_FIELDS = {
+    "model_selection": "last",
+    "rgb_augment": "none",
+    "visual_content_dropout": 0.0,
+    "text_dropout": 0.0,
+    "tactile_input_scale": "linear",
+    "visual_input_downscale": None,
+}
+
+
+def _payload_fields(cfg, leave_out: tuple[str, ...]) -> dict:
+    """The config's fields as they enter a row's payload (see LATER_FIELDS)."""
+    return {
+        k: x
+        for k, x in dataclasses.asdict(cfg).items()
+        if k not in leave_out and not (k in LATER_FIELDS and x == LATER_FIELDS[k])
+    }
+
+
 def plan_rows(
     options: Options,
     rows: tuple[Variant, ...],
@@ -115,12 +139,11 @@ def plan_rows(
         train = dataclasses.replace(base_train, **v.train_changes())
         payload = {
             "protocol": v.protocol,
+            **cross_validation.payload_entry(v.protocol, options.cv_folds),
             "seeds": seeds,
             "ood": options.ood,
-            "model": {
-                k: x for k, x in dataclasses.asdict(model).items() if k not in EXECUTION_FIELDS
-            },
-            "train": dataclasses.asdict(train),
+            "model": _payload_fields(model, EXECUTION_FIELDS),
+            "train": _payload_fields(train, ()),
             "scan_steps": options.scan_steps,
             "dataset_manifest_sha256": data.manifest_sha256,
             "flow_key": data.flow_key,
@@ -187,11 +210,15 @@ def run_row(
         # current table's (a finished row may be shared, e.g. Table IV's "ours" and Table II's
         # held-out row).
         return {**done, "key": p.variant.key, "label": p.variant.label, "paper": p.paper}
-    splits = [data.loaded.split(p.variant.protocol, s, options.ood) for s in seeds]
+    # Under the object-level CV, one model per seed and fold on the seed axis: the training loop's
+    # seeds are then the models (experiments.cross_validation).
+    split_seeds, folds = seeds, p.payload.get("cv_folds")
+    seeds = cross_validation.model_seeds(split_seeds, folds)
+    splits = cross_validation.row_splits(data.loaded, p.variant.protocol, seeds, options.ood, folds)
     plan = plan_epochs(data.host, [s.train for s in splits], p.train, options.scan_steps)
     val_cap = options.val_windows_per_episode
-    if val_cap is None:  # as many as training samples; at most DEFAULT_VAL_CAP when it takes all
-        val_cap = p.train.windows_per_episode or DEFAULT_VAL_CAP
+    if val_cap is None:
+        val_cap = min(p.train.windows_per_episode or DEFAULT_VAL_CAP, DEFAULT_VAL_CAP)
     if not options.resume:
         # Only orphans can be here (an existing run is refused or deleted before this point).
         shutil.rmtree(p.folder / "checkpoints", ignore_errors=True)
@@ -251,6 +278,7 @@ def run_row(
             result.history,
             data,
             plan.steps_per_epoch,
+            result.selected_epochs,
         )
         plots.training_curves(
             result.history,
@@ -258,6 +286,8 @@ def run_row(
             f"{p.variant.label}: {len(seeds)} seeds",
         )
         row = row_result(p, seeds, rows, train_s, test_s)
+        if folds:  # each seed's metrics from the pooled test windows of its folds
+            row = cross_validation.pooled_row(row, split_seeds, folds, preds, stacked, data.host)
         write_json(p.folder / "row_result.json", row)
     return row
 
@@ -266,13 +296,24 @@ def run_script(
     spec: ScriptSpec,
     rows_for: Callable[[Options], tuple[Variant, ...]],
     argv: list[str] | None = None,
+    extras: Callable[[Options, PreparedData, list[int]], dict] | None = None,
+    report: Callable[[dict], str] | None = None,
 ) -> int:
-    """Parse argv, run every row, write the outputs, print the table; returns the exit code."""
+    """Parse argv, run every row, write the outputs, print the table; returns the exit code.
+
+    extras: computed once every row has finished, its entries join results.json (the ladder's
+    probe of the same splits); report: a text printed after the table, from results.json.
+    """
     options = parse_options(argv, spec)
+    spec = cross_validation.script_spec(spec, options.cv_folds)
     timer = PhaseTimer()
     deadline = None if options.time_budget_s is None else timer.start + options.time_budget_s
     controls = Controls(
-        deadline, options.stop_after_epoch, options.stop_after_steps, options.progress
+        deadline,
+        options.stop_after_epoch,
+        options.stop_after_steps,
+        options.progress,
+        options.checkpoint_interval_s,
     )
     if options.compile_cache:
         enable_compilation_cache()
@@ -333,7 +374,9 @@ def run_script(
             out / "label_distributions.png",
             f"{data.kind} dataset: label distributions, fixed boundaries",
         )
-    dataset = place_dataset(data.loaded.windows, len(seeds))
+    dataset = place_dataset(
+        data.loaded.windows, len(cross_validation.model_seeds(seeds, options.cv_folds))
+    )
     rows_done: list[dict] = []
     try:
         for p in plans:
@@ -349,11 +392,16 @@ def run_script(
         )
         return INCOMPLETE_EXIT_CODE
     results = results_summary(spec, options, data, rows_done, timer, True, device)
+    if extras is not None:
+        with timer("extras"):
+            results.update(extras(options, data, seeds))
     invocations = phases_log(out, timer)
     results["invocations"] = len(invocations)
     results["wall_time_all_invocations_s"] = sum(i["total_s"] for i in invocations)
     write_json(out / "results.json", results)
     md = table_markdown(spec, results)
+    if report is not None:
+        md += "\n" + report(results) + "\n"
     print(md)
     write_text(out / "table.md", md)
     write_json(out / "phases.json", invocations)

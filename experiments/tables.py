@@ -106,9 +106,11 @@ def lines_for(rows: Sequence[Mapping], with_paper: bool = True) -> list[TableLin
     lines = []
     for r in rows:
         seeds = r.get("n_seeds")
+        # a CV row's seeds each pool the test folds of K models (experiments.cross_validation)
+        folds = f" x {r['cv']['folds']} folds" if r.get("cv") else ""
         lines.append(
             TableLine(
-                f"{r['label']} — ours ({seeds} seed{'s' * (seeds != 1)})",
+                f"{r['label']} — ours ({seeds} seed{'s' * (seeds != 1)}{folds})",
                 "ours",
                 r["mean"],
                 r["std"],

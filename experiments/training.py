@@ -15,8 +15,11 @@
   background while the next epoch trains (every exit from `train_seeds` waits for it). A time
   budget stops the run cleanly between chunks, with a checkpoint, so that `--resume` continues
   mid-epoch; the result equals an uninterrupted run.
-- Validation is for the curves only: the reported model is the one after the last epoch (the
-  paper gives no model-selection rule).
+- Validation gives the curves and, with `TrainConfig.model_selection = "val_loss"`, the reported
+  state: per seed, the one after the epoch of lowest validation loss
+  (`vitacphys_jax.model_selection`), kept on the device and checkpointed beside the others
+  (`checkpoints/best`), so that a resumed run selects as an uninterrupted one. With "last" the
+  reported state is the one after the last epoch (the paper gives no model-selection rule).
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from tqdm import tqdm
 from data_pipeline.splits import Split
 from experiments.data_prep import HostTables
 from experiments.evaluation import evaluate
-from vitacphys_jax import checkpoint, train, windows
+from vitacphys_jax import checkpoint, model_selection, train, windows
 from vitacphys_jax.config import ModelConfig, TrainConfig
 from vitacphys_jax.losses import TASKS
 from vitacphys_jax.normalization import fit_stiffness_normalizer, stack_normalizers
@@ -74,6 +77,10 @@ class Controls:
     stop_after_epoch: int | None = None
     stop_after_steps: int | None = None
     progress: bool = True
+    # Seconds between end-of-epoch checkpoints (None: after every epoch). Checkpoints are also
+    # written after the last epoch and wherever a run stops early, so resuming loses nothing
+    # but the replay of the epochs since the last one (the same steps, the same numbers).
+    checkpoint_interval_s: float | None = None
 
 
 def _windows_of(host: HostTables, episodes: np.ndarray, per_episode: int | None) -> int:
@@ -141,10 +148,39 @@ def _needs_steps_per_epoch(train_cfg: TrainConfig) -> bool:
 
 @dataclasses.dataclass
 class TrainResult:
-    states: train.TrainState
+    states: train.TrainState  # the reported states (the selected epoch's with "val_loss")
     history: list[dict]
     resumed_from_step: int | None
     seconds: dict  # "init" (state initialisation, restore), "first chunk" (includes compilation)
+    selected_epochs: list[int] | None = None  # per seed, with model_selection="val_loss"
+
+
+def seed_validation_losses(
+    predictions: dict, stacked: dict, host: HostTables, normalizers
+) -> list[float]:
+    """Per seed, `model_selection.validation_loss` of its validation windows (padding dropped)."""
+    out = []
+    for s in range(stacked["episode"].shape[0]):
+        keep = stacked["weight"][s] > 0
+        ep = stacked["episode"][s][keep]
+        out.append(
+            model_selection.validation_loss(
+                predictions["mass_probs"][s][keep],
+                predictions["friction_probs"][s][keep],
+                predictions["stiffness"][s][keep],
+                host.mass_class[ep],
+                host.friction_class[ep],
+                host.stiffness[ep],
+                float(normalizers.mu[s]),
+                float(normalizers.sigma[s]),
+            )
+        )
+    return out
+
+
+def _selected_part(states: train.TrainState) -> dict:
+    """What a selected epoch contributes to the reported state: parameters and BN statistics."""
+    return {"params": states.params, "batch_stats": states.batch_stats}
 
 
 def train_seeds(
@@ -173,19 +209,33 @@ def train_seeds(
     Raises RunIncomplete when stopped early, NonFiniteLossError on a NaN/inf loss.
     """
     num_seeds, k = len(seeds), plan.chunk_steps
+    selecting = train_cfg.model_selection == "val_loss"
+    if selecting and (val_cap == 0 or not all(s.val.size for s in splits)):
+        raise ValueError(
+            "model_selection='val_loss' needs validation windows: every seed's split must have "
+            "validation objects and --val-windows-per-episode must not be 0"
+        )
     dataset = place_dataset(dataset, num_seeds)
     spe = plan.steps_per_epoch if _needs_steps_per_epoch(train_cfg) else None
     t_init = time.monotonic()
     keys = jax.vmap(jax.random.key)(jnp.asarray(list(seeds), jnp.uint32))
+    normalizers = seed_normalizers(host, splits)
     states = train.init_train_states(
         model_cfg,
         train_cfg,
         keys,
-        seed_normalizers(host, splits),
+        normalizers,
         spe,
         init_device=train.preferred_init_device(),
     )
     manager = checkpoint.checkpoint_manager(checkpoint_dir, max_to_keep=2, async_save=True)
+    best_manager = (
+        checkpoint.checkpoint_manager(checkpoint_dir / "best", max_to_keep=1, async_save=True)
+        if selecting
+        else None
+    )
+    # Per seed: the lowest validation loss so far, its epoch (1-based; 0 = none yet) and state.
+    best_loss, best_epoch, best = np.full(num_seeds, np.inf), np.zeros(num_seeds, int), None
     history: list[dict] = []
     epoch, chunk, sums, resumed_from = 0, 0, {}, None
     if resume and checkpoint.latest_epoch(manager) is not None:
@@ -198,6 +248,10 @@ def train_seeds(
         epoch, chunk, history = int(meta["epoch"]), int(meta["chunk"]), list(meta["history"])
         sums = {n: np.asarray(v) for n, v in meta.get("sums", {}).items()}
         resumed_from = step
+        if selecting and checkpoint.latest_epoch(best_manager) is not None:
+            best, _, best_meta = checkpoint.restore_checkpoint(best_manager, _selected_part(states))
+            best_loss = np.asarray(best_meta["loss"], float)
+            best_epoch = np.asarray(best_meta["epoch"], int)
         log(
             f"resumed from step {step} (epoch {epoch + 1}, chunk {chunk} of {plan.chunks_per_epoch})"
         )
@@ -229,6 +283,10 @@ def train_seeds(
         checkpoint.save_checkpoint(
             manager, epoch * plan.steps_per_epoch + chunk * k, states, meta, block=block
         )
+        if selecting and best is not None:  # the selected states so far, as of this checkpoint
+            meta = {"loss": best_loss.tolist(), "epoch": best_epoch.tolist()}
+            number = epoch * plan.steps_per_epoch + chunk * k
+            checkpoint.save_checkpoint(best_manager, number, best, meta, block=block)
 
     def collect(metrics_dev: dict | None, epoch: int) -> None:
         """Read one chunk's metrics (waits for that chunk), check them and add them up."""
@@ -246,6 +304,7 @@ def train_seeds(
         )
 
     estimate, val_seconds, chunks_now = 0.0, 0.0, 0  # estimate: seconds per chunk
+    last_save = time.monotonic()
     bar = tqdm(
         total=total_steps,
         initial=done,
@@ -307,31 +366,53 @@ def train_seeds(
             record = {"epoch": epoch + 1, "train": train_means, "val": None}
             if val_cap != 0 and all(s.val.size for s in splits):
                 t0 = time.monotonic()
-                rows, _, _ = evaluate(
+                rows, preds, stacked = evaluate(
                     eval_fn, states, dataset, host, [s.val for s in splits], eval_batch, cap=val_cap
                 )
+                losses = seed_validation_losses(preds, stacked, host, normalizers)
+                for row, loss in zip(rows, losses):
+                    if row is not None:
+                        row["loss"] = loss
                 record["val"] = rows
+                if selecting:
+                    improved = np.asarray(losses) < best_loss
+                    current = _selected_part(states)
+                    # A copy, not the buffers themselves: the next step donates the state.
+                    best = (
+                        jax.tree.map(jnp.copy, current)
+                        if best is None
+                        else model_selection.keep_best(best, current, improved)
+                    )
+                    best_loss = np.where(improved, losses, best_loss)
+                    best_epoch = np.where(improved, epoch + 1, best_epoch)
+                    record["selected"] = improved.tolist()
                 val_seconds = time.monotonic() - t0
             record["seconds"] = time.monotonic() - epoch_start
             history.append(record)
             epoch, chunk, sums = epoch + 1, 0, {}
-            save(block=False)
             step_now = epoch * plan.steps_per_epoch
+            stop = None
             if epoch < train_cfg.epochs:
                 if controls.stop_after_epoch is not None and epoch >= controls.stop_after_epoch:
-                    raise RunIncomplete(
-                        f"stopped after epoch {epoch} as requested", epoch, step_now
-                    )
-                if controls.stop_after_steps is not None and step_now >= controls.stop_after_steps:
-                    raise RunIncomplete(
-                        f"stopped after step {step_now} as requested", epoch, step_now
-                    )
-                if (
+                    stop = f"stopped after epoch {epoch} as requested"
+                elif controls.stop_after_steps is not None and step_now >= controls.stop_after_steps:
+                    stop = f"stopped after step {step_now} as requested"
+                elif (
                     controls.deadline is not None
                     and chunks_now
                     and time.monotonic() + 1.5 * estimate + val_seconds > controls.deadline
                 ):
-                    raise RunIncomplete("stopped: the time budget is nearly spent", epoch, step_now)
+                    stop = "stopped: the time budget is nearly spent"
+            # A checkpoint after the last epoch, before any stop, and otherwise once the interval
+            # has passed: a paper-preset state is about 2 GB, and writing one after every short
+            # epoch made the writes, not the steps, set the pace.
+            interval = controls.checkpoint_interval_s
+            due = interval is None or time.monotonic() - last_save >= interval
+            if stop or epoch == train_cfg.epochs or due:
+                save(block=False)
+                last_save = time.monotonic()
+            if stop:
+                raise RunIncomplete(stop, epoch, step_now)
     except train.NonFiniteLossError as error:
         last = checkpoint.latest_epoch(manager)
         where = f"step {last}" if last is not None else "none yet"
@@ -340,9 +421,14 @@ def train_seeds(
         ) from error
     finally:
         bar.close()
-        manager.wait_until_finished()
-        manager.close()
-    return TrainResult(states, history, resumed_from, seconds)
+        for m in (manager, best_manager):
+            if m is not None:
+                m.wait_until_finished()
+                m.close()
+    if not selecting:
+        return TrainResult(states, history, resumed_from, seconds)
+    reported = states.replace(params=best["params"], batch_stats=best["batch_stats"])
+    return TrainResult(reported, history, resumed_from, seconds, best_epoch.tolist())
 
 
 def evaluation_step(model_cfg: ModelConfig, num_seeds: int, seed_loop: str = "auto"):

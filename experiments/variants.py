@@ -2,7 +2,8 @@
 
 A `Variant` is one row of a table: a protocol, and changes to the ModelConfig / TrainConfig. The
 row lists here are the paper's (Table II: three protocols; Table III: eight input-modality rows on
-held-out objects; Table IV: four loss rows on held-out objects), in the paper's order.
+held-out objects; Table IV: four loss rows on held-out objects), in the paper's order, and the
+diagnosis ladder's (experiments/ladder.py): the tactile modality alone, then one input more per rung.
 """
 
 from __future__ import annotations
@@ -135,3 +136,43 @@ def select_rows(rows: tuple[Variant, ...], keys: tuple[str, ...] | None) -> tupl
     if unknown:
         raise ValueError(f"unknown row(s) {unknown}; this table's rows are {known}")
     return tuple(r for r in rows if r.key in keys)
+
+
+# The diagnosis ladder on held-out objects, simplest network first: each rung adds one input to
+# the one before (the tactile flow, then text or the visual streams), up to the full model. Beside
+# the tactile probe of the same splits (data_pipeline.learnability), the first rung that falls
+# below the probe names the input that the network learns the wrong lesson from.
+LADDER_ROWS = (
+    Variant(
+        "tactile_content_only",
+        "Tactile content",
+        "held_out_object",
+        model=(("ablation", "tactile_content_only"),),
+    ),
+    Variant(
+        "tactile_only",
+        "Tactile content + flow",
+        "held_out_object",
+        model=(("ablation", "tactile_only"),),
+    ),
+    Variant(
+        "tactile_text",
+        "Tactile + text",
+        "held_out_object",
+        model=(("ablation", "tactile_text"),),
+    ),
+    Variant(
+        "no_text",
+        "Tactile + visual (no text)",
+        "held_out_object",
+        model=(("ablation", "no_text"),),
+        paper=TABLE_III["no_text"],
+    ),
+    Variant(
+        "ours",
+        "Full model",
+        "held_out_object",
+        model=(("ablation", "none"),),
+        paper=TABLE_II["held_out_object"],
+    ),
+)

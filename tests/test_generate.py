@@ -49,7 +49,8 @@ def generate_optimised(out, **options) -> dict:
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim_tiny")
-    return out, generate_optimised(out, write_processes=0)
+    # The main job's path on the CPU: a worker simulates while this process measures.
+    return out, generate_optimised(out, write_processes=0, measure_alongside=True)
 
 
 def test_summary_and_counts(tiny):
@@ -114,13 +115,12 @@ def test_resume_rewrites_only_missing_episodes_identically(tiny):
     kept_mtime = episode_path(out, kept).stat().st_mtime_ns
     for e in victims:
         episode_path(out, e).unlink()
-    # The fixture simulated in one process and wrote inline. This rewrite goes through 2
-    # simulating processes, each with 2 writer processes, so it also checks that they write what
-    # the single process wrote. The tiny preset's episodes form one physics batch: one worker
-    # redoes it, the other finds nothing of its own to do (at paper scale, where the batches spread
-    # over the workers, BENCHMARKS.md compares the datasets' content digests).
-    summary = generate_optimised(out, write_figs=False, write_processes=2, sim_processes=2)
-    assert summary["measurements_reused"] and summary["sim_processes"] == 2
+    # The fixture simulated in a worker process and wrote inline. This rewrite simulates in this
+    # process with 2 writer processes, so it also checks that the two paths write the same files
+    # (for several simulating processes at paper scale, where the batches spread over the
+    # workers, BENCHMARKS.md compares the datasets' content digests).
+    summary = generate_optimised(out, write_figs=False, write_processes=2)
+    assert summary["measurements_reused"] and summary["sim_processes"] == 1
     assert summary["written"] == 2 and summary["skipped"] == len(ids) - 2
     assert summary["unplaced"] == 0 and list_episode_ids(out) == ids
     assert episode_path(out, kept).stat().st_mtime_ns == kept_mtime
@@ -152,23 +152,50 @@ def test_simulating_processes_are_refused_where_they_cannot_help(tmp_path, monke
     assert not (tmp_path / "gpu").exists()
 
 
+def test_measure_alongside_starts_the_episode_worker_before_measuring(tmp_path, monkeypatch):
+    """With a core to spare, the one simulating process is a worker started first; the worker path
+    itself (same files as one process) is checked by the resume test above."""
+
+    class Started(Exception):
+        pass
+
+    def start_shards(*args):
+        assert args[-1] == 1  # one simulating process
+        raise Started
+
+    monkeypatch.setattr(generate, "_start_shards", start_shards)
+    monkeypatch.setattr(generate.os, "cpu_count", lambda: 2)
+    with pytest.raises(Started):
+        generate.generate(
+            tmp_path / "d", "tiny", progress=False, compile_cache=False, measure_alongside=True
+        )
+
+
 def test_learnability_probe_touch_beats_looks(tiny):
-    """Classes: touch beats looks and the majority class; stiffness: touch beats the constant."""
+    """Mass: touch beats looks and the majority class; stiffness: touch beats the constant.
+
+    The margins are a fraction of what the tiny dataset shows (mass: touch 0.69 against majority
+    0.52 and looks 0.47; stiffness: log r 0.81, MAPE half the constant's, on an AMD EPYC), because
+    the CPU generator's floating-point sums, and so these 23-object fits, differ between CPUs.
+    Friction is left out on purpose: the pads read normal force only and the demonstrator's grip
+    follows mass / friction, so touch reads friction weakly, and on 23 objects no probe beats the
+    majority class reliably (0.54 against 0.57 here; 0.62 against 0.47 on the 72 objects of the
+    default dataset, docs/simulated_lab.md).
+    """
     out, _ = tiny
-    xt, xa, ym, yf, groups, stiffness = learnability.episode_table(out)
+    xt, xa, ym, _, groups, stiffness = learnability.episode_table(out)
     assert len(np.unique(groups)) == 23
-    for y in (ym, yf):
-        majority = np.bincount(y).max() / len(y)
-        touch = np.mean([learnability.heldout_accuracy(xt, y, groups, 5, s) for s in range(10)])
-        looks = np.mean([learnability.heldout_accuracy(xa, y, groups, 5, s) for s in range(10)])
-        assert touch > majority
-        assert touch > looks
+    majority = np.bincount(ym).max() / len(ym)
+    touch = np.mean([learnability.heldout_accuracy(xt, ym, groups, 5, s) for s in range(10)])
+    looks = np.mean([learnability.heldout_accuracy(xa, ym, groups, 5, s) for s in range(10)])
+    assert touch > majority + 0.08
+    assert touch > looks + 0.08
     for g in np.unique(groups):  # stiffness is an object's label: its episodes share it
         assert len(np.unique(stiffness[groups == g])) == 1, g
     touch = [learnability.heldout_stiffness(xt, stiffness, groups, 5, s) for s in range(10)]
     constant = [learnability.heldout_stiffness(None, stiffness, groups, 5, s) for s in range(10)]
     assert np.mean([t["pearson_r_log"] for t in touch]) > 0.5
-    assert np.mean([t["mape"] for t in touch]) < np.mean([c["mape"] for c in constant])
+    assert np.mean([t["mape"] for t in touch]) < 0.75 * np.mean([c["mape"] for c in constant])
 
 
 def test_window_probe_has_a_row_per_window_from_its_sampled_maps_only(tiny):

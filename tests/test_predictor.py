@@ -4,11 +4,12 @@ evaluation: nothing here compiles)."""
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from flax import traverse_util
 
 from vitacphys_jax.batch_spec import batch_spec
-from vitacphys_jax.config import ABLATIONS, model_preset
+from vitacphys_jax.config import ALL_ABLATIONS, model_preset
 from vitacphys_jax.predictor import ViTacPhys
 
 B = 2
@@ -58,9 +59,10 @@ def _streams(tree):
     }
 
 
-@pytest.mark.parametrize("ablation", ABLATIONS)
+@pytest.mark.parametrize("ablation", ALL_ABLATIONS)
 def test_ablation_removes_its_stream(ablation):
     cfg = model_preset("tiny", ablation=ablation)
+    visual = {"visual_content", "visual_motion"}
     removed = {
         "no_tactile_content": {"tactile_content"},
         "no_visual_content": {"visual_content"},
@@ -68,7 +70,11 @@ def test_ablation_removes_its_stream(ablation):
         "no_tactile_flow": {"tactile_motion"},
         "no_flow": {"visual_motion", "tactile_motion"},
         "text_only": {"visual_content", "visual_motion", "tactile_content", "tactile_motion"},
+        "tactile_content_only": visual | {"tactile_motion"},
+        "tactile_only": visual,
+        "tactile_text": visual,
     }.get(ablation, set())
+    no_text = ablation in ("no_text", "tactile_content_only", "tactile_only")
     reads = {
         "visual_content": "rgb",
         "visual_motion": "rgb_flow",
@@ -76,13 +82,15 @@ def test_ablation_removes_its_stream(ablation):
         "tactile_motion": "tactile_flow",
     }
     # the removed streams' inputs are not even needed
-    drop = {reads[s] for s in removed} | ({"text", "text_mask"} if ablation == "no_text" else set())
+    drop = {reads[s] for s in removed} | ({"text", "text_mask"} if no_text else set())
     variables, outputs, aux = _abstract(cfg, drop=drop)
     params = variables["params"]
     assert _streams(params) == set(reads) - removed
-    assert ("text" in params) == (ablation != "no_text")
+    assert ("text" in params) == (not no_text)
     assert ("text_query" in params) == (ablation == "text_only")
-    assert ("vt_attention" in params) == (ablation != "text_only")
+    # without visual streams the tactile features attend to themselves (one direction only)
+    assert ("vt_attention" in params) == (ablation != "text_only" and not visual <= removed)
+    assert ("tv_attention" in params) == (ablation != "text_only")
     # nothing of a removed modality survives in the batch norms either
     assert _streams(variables.get("batch_stats", {})) == set(reads) - removed
     assert aux["f_fused"].shape == (B, cfg.fused_dim)
@@ -108,3 +116,51 @@ def test_bad_batches_are_named():
     wrong_d = dict(batch, text=jnp.zeros((B, 257, 7), jnp.float16))
     with pytest.raises(ValueError, match="text"):
         jax.eval_shape(lambda: model.init(jax.random.key(0), wrong_d))
+
+
+def test_tactile_only_pools_tactile_self_attention():
+    """F_vt of the tactile rungs is the mean over time of MHA(F_t, F_t, F_t), recomputed with
+    NumPy from the module's own parameters and tactile features."""
+    cfg = model_preset("tiny", ablation="tactile_only")
+    spec = batch_spec(cfg, B)
+    rng = np.random.default_rng(1)
+    batch = {
+        k: jnp.asarray(rng.integers(0, 255, s.shape).astype(s.dtype))
+        if s.dtype == jnp.uint8
+        else jnp.asarray(rng.standard_normal(s.shape).astype(s.dtype))
+        for k, s in spec.items()
+    }
+    model = ViTacPhys(cfg)
+    variables = model.init(jax.random.key(0), batch)
+    _, aux = model.apply(variables, batch)
+    p = jax.tree.map(lambda x: np.asarray(x, np.float64), variables["params"]["tv_attention"])
+    f = np.asarray(aux["tactile_features"], np.float64)  # (B, 14, d)
+    q = np.einsum("btd,dhk->bthk", f, p["query"]["kernel"]) + p["query"]["bias"]
+    k = np.einsum("btd,dhk->bthk", f, p["key"]["kernel"])
+    v = np.einsum("btd,dhk->bthk", f, p["value"]["kernel"]) + p["value"]["bias"]
+    logits = np.einsum("bqhk,blhk->bhql", q, k) / np.sqrt(q.shape[-1])
+    w = np.exp(logits - logits.max(-1, keepdims=True))
+    w /= w.sum(-1, keepdims=True)
+    ctx = np.einsum("bhql,blhk->bqhk", w, v)
+    out = np.einsum("bqhk,hkd->bqd", ctx, p["out"]["kernel"]) + p["out"]["bias"]
+    np.testing.assert_allclose(aux["f_vt"], out.mean(axis=1), rtol=2e-4, atol=2e-5)
+    assert aux["f_vt"].shape == (B, cfg.model_dim)
+
+
+def test_modality_dropout_zeroes_whole_windows_in_training_only():
+    cfg = model_preset("tiny", dropout_rate=0.0, text_dropout=0.5, visual_content_dropout=0.5)
+    spec = batch_spec(cfg, 8)
+    batch = {k: jnp.ones(s.shape, s.dtype) for k, s in spec.items()}
+    model = ViTacPhys(cfg)
+    variables = model.init(jax.random.key(0), batch)
+    rngs = {"dropout": jax.random.key(3)}
+    (_, aux), _ = model.apply(variables, batch, True, rngs=rngs, mutable=["batch_stats"])
+    text_part = np.asarray(aux["f_fused"])[:, 2 * cfg.model_dim :]
+    zeroed = np.all(text_part == 0, axis=1)
+    assert 0 < zeroed.sum() < 8  # some windows lose their text, not all (for this key)
+    _, aux_eval = model.apply(variables, batch, False)
+    assert not np.any(np.all(np.asarray(aux_eval["f_fused"])[:, 2 * cfg.model_dim :] == 0, 1))
+    # no dropout rng, no trunk dropout needed at evaluation; in training the trunk draws one
+    assert cfg.trunk_dropout
+    with pytest.raises(Exception, match="dropout"):
+        model.apply(variables, batch, True, rngs={}, mutable=["batch_stats"])

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
+from data_pipeline import splits
 from vitacphys_jax.sim import catalogue, hand, objects, presets, rollout, tactile, world
 
 
@@ -18,7 +19,7 @@ def specs():
 
 
 def test_catalogue_composition(specs):
-    assert len(specs) == 60
+    assert len(specs) == 72
     cats = collections.Counter(s.category for s in specs)
     assert set(cats) == set(catalogue.CATEGORIES) and len(cats) == 7
     non_ood = collections.Counter(s.category for s in specs if not s.ood_pair)
@@ -34,7 +35,52 @@ def test_catalogue_composition(specs):
         sel = [s for s in specs if s.category == cat]
         m = np.array([s.mass_kg for s in sel])
         assert m.max() / m.min() > 2.5, cat
-    assert len({s.object_id for s in specs}) == 60
+    assert len({s.object_id for s in specs}) == 72
+
+
+def test_catalogue_has_the_papers_60_objects_plus_six_ood_pairs(specs):
+    """The paper's human dataset has 60 objects; the six OOD look-alike pairs come on top."""
+    non_ood = [s for s in specs if not s.ood_pair]
+    assert len(non_ood) == 60
+    per_category = collections.Counter(s.category for s in non_ood)
+    assert set(per_category) == set(catalogue.CATEGORIES)
+    assert min(per_category.values()) >= 8, per_category
+    # The held-out-object split (~8:1:1 per category) then trains on 46 objects, validates on 7
+    # and tests on 7.
+    allocation = [splits.held_out_allocation(n, c) for c, n in per_category.items()]
+    assert [sum(a[i] for a in allocation) for i in range(3)] == [46, 7, 7]
+    pairs = collections.defaultdict(list)
+    for s in specs:
+        if s.ood_pair:
+            pairs[s.ood_pair].append(s)
+    assert len(pairs) == 6 and all(len(members) == 2 for members in pairs.values())
+    for tag, (a, b) in pairs.items():
+        assert a.category == b.category and a.appearance == b.appearance, tag
+    # Nominal sizes the hand can pinch (at least 40 mm wide; make_catalogue caps the width at
+    # 88 mm), tall enough for the pads to reach above the table, and round objects no taller than
+    # wide (their contact sphere has the width's radius: a taller drawn body would sink into the
+    # table).
+    for e in catalogue.ENTRIES:
+        w, _, h = e.dims_mm
+        assert 40 <= w <= 100 and h >= 40, e.key
+        if catalogue._SHAPE[e.look] == "sphere":
+            assert h <= w, e.key
+    assert all(s.half[0] <= 0.044 for s in specs)
+
+
+def test_new_entries_leave_the_earlier_objects_and_the_tiny_preset_alone(specs, monkeypatch):
+    """make_catalogue draws in table order, so the second batch of entries sits at the end: the
+    first batch draws what it drew without it, and the tiny preset keeps its 23 objects."""
+    keys = [e.key for e in catalogue.ENTRIES]
+    n_first = keys.index("ball_soft") + 1  # the last line of the first batch
+    monkeypatch.setattr(catalogue, "ENTRIES", catalogue.ENTRIES[:n_first])
+    assert catalogue.make_catalogue(0) == specs[:n_first]
+    assert [s.object_id for s in catalogue.subset(specs, 3)] == [
+        "mug_ceramic", "mug_stoneware", "mug_enamel", "water_full", "water_half", "water_empty",
+        "flask_full", "flask_empty", "cereal_box", "tea_box", "tissue_box", "soda_can",
+        "empty_can", "soup_can", "apple_red", "orange", "lemon", "kitchen_sponge", "car_sponge",
+        "foam_cube", "rubber_duck", "squeaky_ball", "stress_ball",
+    ]  # fmt: skip
 
 
 def test_ood_pairs_look_identical_and_differ_physically(specs):
@@ -65,7 +111,7 @@ def test_every_object_keeps_the_model_structure(specs):
     fields = world.object_model_fields("human", specs)
     template = world.mj_model("human")
     for name, arr in fields.items():
-        assert arr.shape == (60, *np.shape(getattr(template, name))), name
+        assert arr.shape == (len(specs), *np.shape(getattr(template, name))), name
     # Batched fields carry the objects: the jaw springs are the catalogue's stiffness.
     ix = world.index("human")
     np.testing.assert_allclose(fields["jnt_stiffness"][:, ix.jaw_joints[0]] / 1000, [s.stiffness_n_per_mm for s in specs])

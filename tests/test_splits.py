@@ -116,3 +116,105 @@ def test_too_small_category_is_an_error_naming_it():
     ]
     with pytest.raises(ValueError, match=r"category 'lamp' has 2 object"):
         S.held_out_object_split(rows, _episodes(rows), 0)
+
+
+# Object-level cross-validation (ours): every non-OOD object tested once per seed over the folds.
+
+
+def _cv_folds(seed, folds, rows=OBJECTS, ood="exclude"):
+    return [
+        S.make_split("object_cv", rows, _episodes(rows), seed, ood, fold=f, folds=folds)
+        for f in range(folds)
+    ]
+
+
+def test_the_paper_protocols_keep_their_random_streams():
+    # a protocol's index seeds its stream: object_cv comes after the paper's three
+    assert S.SPLIT_PROTOCOLS[:3] == ("in_distribution", "held_out_object", "one_shot")
+    assert S.SPLIT_PROTOCOLS[3] == S.OBJECT_CV
+
+
+@pytest.mark.parametrize("seed, folds", [(0, 3), (1, 4), (2, 5), (3, 3)])
+def test_object_cv_tests_every_object_once_per_seed_in_stratified_folds(seed, folds):
+    splits = _cv_folds(seed, folds)
+    non_ood = {r["object_id"] for r in OBJECTS} - OOD
+    tested = [o for s in splits for o in s.test_objects]
+    assert sorted(tested) == sorted(non_ood)  # each exactly once
+    for category, n in CATEGORY_SIZES.items():
+        counts = [sum(CATEGORY[o] == category for o in s.test_objects) for s in splits]
+        # as even as possible: every fold holds floor(n / K) or ceil(n / K) of the category
+        assert sorted(counts) == sorted([n // folds + (i < n % folds) for i in range(folds)])
+    sizes = [len(s.test_objects) for s in splits]
+    assert max(sizes) - min(sizes) <= 1
+    for s in splits:
+        train, val, test = map(set, (s.train_objects, s.val_objects, s.test_objects))
+        assert not (train & val or train & test or val & test)
+        assert train | val | test == non_ood
+        assert sorted(CATEGORY[o] for o in val) == sorted(CATEGORY_SIZES)  # one per category
+        assert {CATEGORY[o] for o in train} == set(CATEGORY_SIZES)
+        assert (s.protocol, s.seed, s.folds) == ("object_cv", seed, folds)
+        for name in ("train", "val", "test"):
+            episodes = getattr(s, name)
+            assert {EPISODES[i] for i in episodes} == set(getattr(s, f"{name}_objects"))
+            assert len(episodes) == 3 * len(getattr(s, f"{name}_objects"))
+    np.testing.assert_array_equal(
+        np.sort(np.concatenate([s.test for s in splits])),
+        [i for i, o in enumerate(EPISODES) if o not in OOD],
+    )
+
+
+def test_object_cv_validation_comes_from_the_next_fold_holding_the_category():
+    folds = 5
+    splits = _cv_folds(7, folds)
+    for f, s in enumerate(splits):
+        for category in CATEGORY_SIZES:
+            (val,) = [o for o in s.val_objects if CATEGORY[o] == category]
+            later = [(f + k) % folds for k in range(1, folds)]
+            holding = [
+                g for g in later if any(CATEGORY[o] == category for o in splits[g].test_objects)
+            ]
+            assert val in splits[holding[0]].test_objects
+
+
+def test_object_cv_is_deterministic_seeded_and_ignores_row_order():
+    a = _cv_folds(3, 4)
+    b = _cv_folds(3, 4, rows=list(reversed(OBJECTS)))
+    for x, y in zip(a, b):
+        assert (x.test_objects, x.val_objects) == (y.test_objects, y.val_objects)
+        # the episode indices follow the order given, and are the same objects' episodes
+        assert {_episodes(list(reversed(OBJECTS)))[i] for i in y.test} == set(x.test_objects)
+    again = _cv_folds(3, 4)
+    for x, y in zip(a, again):
+        for name in ("train", "val", "test"):
+            np.testing.assert_array_equal(getattr(x, name), getattr(y, name))
+    others = [tuple(s.test_objects for s in _cv_folds(seed, 4)) for seed in range(4, 8)]
+    assert any(o != tuple(s.test_objects for s in a) for o in others)
+
+
+def test_object_cv_ood_objects_are_excluded_or_tested_once_in_fold_0():
+    for ood in ("exclude", "test"):
+        splits = _cv_folds(0, 3, ood=ood)
+        for f, s in enumerate(splits):
+            assert s.ood_objects == tuple(sorted(OOD))
+            assert not OOD & set(s.train_objects + s.val_objects)
+            assert (OOD <= set(s.test_objects)) == (ood == "test" and f == 0)
+            if not (ood == "test" and f == 0):
+                assert not OOD & set(s.test_objects)
+
+
+def test_object_cv_bad_folds_are_errors_naming_what_is_wrong():
+    with pytest.raises(ValueError, match=r"folds=1, expected an int >= 2"):
+        S.make_split("object_cv", OBJECTS, EPISODES, 0, fold=0, folds=1)
+    with pytest.raises(ValueError, match=r"fold=3, expected an int in \[0, 2\]"):
+        S.make_split("object_cv", OBJECTS, EPISODES, 0, fold=3, folds=3)
+    # cup has 3 objects: with 2 folds a test fold takes 2 of them, leaving 1
+    with pytest.raises(ValueError, match=r"category 'cup' has 3 object.*folds=2.*leave 1"):
+        S.make_split("object_cv", OBJECTS, EPISODES, 0, fold=0, folds=2)
+    few = [{"object_id": f"o{i}", "category": "c", "ood_pair": None} for i in range(4)]
+    with pytest.raises(ValueError, match=r"at least one non-OOD object per fold.*has 4"):
+        S.make_split("object_cv", few, _episodes(few), 0, fold=0, folds=5)
+    with pytest.raises(ValueError, match=r"only the object_cv protocol has folds"):
+        S.make_split("held_out_object", OBJECTS, EPISODES, 0, fold=1, folds=5)
+    split = S.make_split("held_out_object", OBJECTS, EPISODES, 0)
+    with pytest.raises(ValueError, match=r"folds=None, expected an int >= 2"):
+        S.Split(**{**split.__dict__, "protocol": "object_cv"})

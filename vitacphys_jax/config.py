@@ -29,6 +29,11 @@ ABLATIONS = (
     "text_only",
     "no_text",
 )
+# Rungs of the diagnosis ladder (experiments/ladder.py) beyond the paper's Table III rows: the
+# tactile modality alone, then with one more input, so that the step at which a network falls
+# below what a linear probe reads from the tactile maps can be found.
+LADDER_ABLATIONS = ("tactile_content_only", "tactile_only", "tactile_text")
+ALL_ABLATIONS = ABLATIONS + LADDER_ABLATIONS
 # ModelConfig fields that change how the model computes, not what: same parameters, same sums up
 # to rounding. A checkpoint does not depend on them, so runs resume across a change of them.
 EXECUTION_FIELDS = (
@@ -40,11 +45,16 @@ EXECUTION_FIELDS = (
 )
 HEADS = ("ordinal", "ce")
 COMPUTE_DTYPES = ("float32", "bfloat16")
+INPUT_SCALES = ("linear", "log")  # vitacphys_jax.encoders.scale_frames
 TASK_WEIGHTINGS = ("gradnorm", "manual", "dwa")
 # How seeds share one device: one vmapped step, S unrolled copies in one program, or S calls of
 # a single-seed program (vitacphys_jax.train.resolve_seed_loop).
 SEED_LOOPS = ("auto", "vmap", "unroll", "serial")
 LR_SCHEDULES = ("constant", "cosine")
+# Which epoch's state a seed reports: the last one (the paper gives no rule), or the one with the
+# lowest loss on the split's validation objects (vitacphys_jax.model_selection).
+MODEL_SELECTIONS = ("last", "val_loss")
+RGB_AUGMENTS = ("none", "colour")  # vitacphys_jax.augment
 
 # Streams removed by each ablation; a removed stream is never built, so its parameters do not exist.
 _REMOVED_STREAMS = {
@@ -56,7 +66,11 @@ _REMOVED_STREAMS = {
     "no_flow": ("visual_motion", "tactile_motion"),
     "text_only": ("visual_content", "visual_motion", "tactile_content", "tactile_motion"),
     "no_text": (),
+    "tactile_content_only": ("visual_content", "visual_motion", "tactile_motion"),
+    "tactile_only": ("visual_content", "visual_motion"),
+    "tactile_text": ("visual_content", "visual_motion"),
 }
+_NO_TEXT = ("no_text", "tactile_content_only", "tactile_only")
 ALL_STREAMS = ("visual_content", "visual_motion", "tactile_content", "tactile_motion")
 
 
@@ -93,11 +107,21 @@ class ModelConfig:
       head_hidden: hidden width of each task head's two-layer MLP (0: a single linear layer).
       head: "ordinal" (one score and two cutpoints per class task) or "ce" (three logits).
       ordinal_scale: the fixed sigmoid scale alpha of the ordinal probabilities (15 in the paper).
-      ablation: one of ABLATIONS (the rows of the paper's Table III).
+      ablation: one of ABLATIONS (the rows of the paper's Table III) or LADDER_ABLATIONS (tactile
+        streams without the visual ones; see `predictor`).
       input_downscale: integer factor of an average pooling applied to frames and flows inside the
         model (flows are also divided by it, since they are in pixels); must divide 90, 160, 180, 40.
+      visual_input_downscale: the same factor for the visual streams alone (None: input_downscale);
+        must divide 90 and 160.
       compute_dtype: "float32" or "bfloat16" for convolutions and matmuls (parameters stay float32).
       dropout_rate: dropout on F_fused before the heads (the paper does not mention dropout).
+      visual_content_dropout: in training, the probability that a window's visual content
+        features are zeroed before the visual projection (modality dropout, not in the paper: the
+        network must then also predict from the other streams).
+      text_dropout: in training, the probability that a window's gated text features are zeroed
+        (likewise).
+      tactile_input_scale: "linear" (readings / 255, the paper's) or "log" (log(1 + x) / log 256,
+        `encoders.scale_frames`): how the tactile content stream sees the 8-bit maps.
       rnn_unroll: GRU time steps per loop iteration (>= 14 removes the loop). Same numbers; a
         speed setting, because every loop iteration costs the GPU a round of small kernels.
       space_to_depth_stem: compute each ResNet's 7x7 stride-2 stem as a 4x4 convolution on
@@ -131,8 +155,12 @@ class ModelConfig:
     ordinal_scale: float = 15.0
     ablation: str = "none"
     input_downscale: int = 1
+    visual_input_downscale: int | None = None
     compute_dtype: str = "float32"
     dropout_rate: float = 0.0
+    visual_content_dropout: float = 0.0
+    text_dropout: float = 0.0
+    tactile_input_scale: str = "linear"
     rnn_unroll: int = 1
     space_to_depth_stem: bool = False
     max_pool_by_slices: bool = False
@@ -181,12 +209,22 @@ class ModelConfig:
                     f"input_downscale={self.input_downscale} must divide the frame sizes "
                     f"90, 160 (visual) and 180, 40 (tactile)"
                 )
+        if self.visual_input_downscale is not None:
+            _positive_int("visual_input_downscale", self.visual_input_downscale)
+            if 90 % self.visual_input_downscale or 160 % self.visual_input_downscale:
+                raise ValueError(
+                    f"visual_input_downscale={self.visual_input_downscale} must divide the visual "
+                    "frame sizes 90 and 160"
+                )
         _choice("head", self.head, HEADS)
-        _choice("ablation", self.ablation, ABLATIONS)
+        _choice("ablation", self.ablation, ALL_ABLATIONS)
         _choice("compute_dtype", self.compute_dtype, COMPUTE_DTYPES)
+        _choice("tactile_input_scale", self.tactile_input_scale, INPUT_SCALES)
         _positive_float("ordinal_scale", self.ordinal_scale)
-        if not 0.0 <= self.dropout_rate < 1.0:
-            raise ValueError(f"dropout_rate must be in [0, 1), got {self.dropout_rate!r}")
+        for name in ("dropout_rate", "visual_content_dropout", "text_dropout"):
+            rate = getattr(self, name)
+            if not isinstance(rate, (int, float)) or not 0.0 <= rate < 1.0:
+                raise ValueError(f"{name} must be in [0, 1), got {rate!r}")
 
     @property
     def streams(self) -> tuple[str, ...]:
@@ -196,16 +234,34 @@ class ModelConfig:
 
     @property
     def uses_text(self) -> bool:
-        return self.ablation != "no_text"
+        return self.ablation not in _NO_TEXT
 
     @property
     def uses_visual_tactile(self) -> bool:
         return self.ablation != "text_only"
 
     @property
+    def uses_visual(self) -> bool:
+        return any(s.startswith("visual") for s in self.streams)
+
+    @property
+    def visual_downscale(self) -> int:
+        if self.visual_input_downscale is None:
+            return self.input_downscale
+        return self.visual_input_downscale
+
+    @property
+    def trunk_dropout(self) -> bool:
+        """Whether the trunk draws random numbers in training (it then needs a "dropout" rng)."""
+        return self.visual_content_dropout > 0.0 and "visual_content" in self.streams
+
+    @property
     def fused_dim(self) -> int:
-        """Width of F_fused, the input of the three heads."""
-        vt = 2 * self.model_dim if self.uses_visual_tactile else 0
+        """Width of F_fused, the input of the three heads (F_vt is model_dim wide when only the
+        tactile modality is present)."""
+        vt = 0
+        if self.uses_visual_tactile:
+            vt = 2 * self.model_dim if self.uses_visual else self.model_dim
         return vt + (self.text_proj_dim if self.uses_text else 0)
 
 
@@ -230,6 +286,10 @@ class TrainConfig:
       manual_weights: the fixed weights of "manual", in task order (mass, stiffness, friction).
       num_seeds: independent runs trained together (split and initialisation both reseeded).
       windows_per_episode: windows sampled per training episode and epoch (None: all of them).
+      model_selection: "last" (the state after the last epoch) or "val_loss" (per seed, the
+        state after the epoch with the lowest validation loss; needs validation objects).
+      rgb_augment: "none" or "colour" (per-window colour jitter of the wrist frames in training,
+        `vitacphys_jax.augment`; not in the paper).
     """
 
     learning_rate: float = 5e-5
@@ -246,6 +306,8 @@ class TrainConfig:
     manual_weights: tuple[float, ...] = (1.0, 1.0, 1.0)
     num_seeds: int = 3
     windows_per_episode: int | None = None
+    model_selection: str = "last"
+    rgb_augment: str = "none"
 
     def __post_init__(self):
         _positive_float("learning_rate", self.learning_rate)
@@ -264,6 +326,8 @@ class TrainConfig:
             _positive_float("grad_clip_norm", self.grad_clip_norm)
         _choice("lr_schedule", self.lr_schedule, LR_SCHEDULES)
         _choice("task_weighting", self.task_weighting, TASK_WEIGHTINGS)
+        _choice("model_selection", self.model_selection, MODEL_SELECTIONS)
+        _choice("rgb_augment", self.rgb_augment, RGB_AUGMENTS)
         if len(self.manual_weights) != 3 or any(w < 0 for w in self.manual_weights):
             raise ValueError(
                 f"manual_weights must be three non-negative numbers (mass, stiffness, friction), "
@@ -294,6 +358,13 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
         text_heads=4,
         head_hidden=64,
         input_downscale=5,
+        # Modality dropout (not in the paper): trained without it on the default dataset, the
+        # network learned each training object's labels from its looks and text, which are the
+        # same in every episode of the object, and predicted unseen objects by what they look
+        # like (a paper cup as stiff as a mug). Object-level CV on the default dataset: stiffness
+        # MAPE 269% without, 120% with it (docs/results_notes.md, "Unseen objects").
+        visual_content_dropout=0.5,
+        text_dropout=0.5,
     ),
     # One ResNet stage of one block: XLA's compile time grows with the number of layers, and the
     # tests compile the whole model several times.
@@ -317,12 +388,15 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     # A few hundred steps instead of the paper's tens of thousands: at lr 5e-5 the small model
     # would barely leave its initialisation, so the CPU run uses a larger AdamW lr with a cosine
     # decay, and GradNorm's lr is raised by the same logic (its weights move about lr per step).
+    # The tactile streams learn slowly at that budget (a tactile-only network under-fits with
+    # 4 windows per episode at lr 1e-3): 6 windows per episode at lr 3e-3 is what fits into
+    # heldout.py's 15 minutes on 2 cores with the dataset's generation (BENCHMARKS.md).
     "cpu": TrainConfig(
-        learning_rate=1e-3,
+        learning_rate=3e-3,
         lr_schedule="cosine",
         epochs=6,
         gradnorm_lr=5e-3,
-        windows_per_episode=4,
+        windows_per_episode=6,
     ),
     # Adam moves a parameter by about lr whatever the size of its gradient, so on gradients that
     # are zero up to rounding (biases in front of a batch norm) it turns float-level differences

@@ -182,6 +182,18 @@ class ResNet(nn.Module):
         return jnp.mean(x.astype(jnp.float32), axis=(1, 2))
 
 
+def scale_frames(frames_uint8: jax.Array, scale: str) -> jax.Array:
+    """8-bit readings to float32 in [0, 1]: x / 255 ("linear", the paper's), or
+    log(1 + x) / log(256) ("log"), which spreads the faint end (a 2-5 N grip reads 8-20 counts
+    of 255) over a third of the range instead of a twentieth."""
+    x = frames_uint8.astype(jnp.float32)
+    if scale == "linear":
+        return x / 255.0
+    if scale == "log":
+        return jnp.log1p(x) / jnp.log(256.0)
+    raise ValueError(f"unknown input scale {scale!r}; expected 'linear' or 'log'")
+
+
 def downscale(x_NxTxHxWxC: jax.Array, factor: int) -> jax.Array:
     """Average-pool the two spatial axes of (N, T, H, W, C) by an integer factor (no overlap)."""
     if factor == 1:
@@ -231,6 +243,8 @@ class ModalityEncoder(nn.Module):
     may be None when its stream is removed (and must be None exactly then). The first frame's
     content is never encoded: content and motion align on the 14 later steps.
     Returns F (B, 14, model_dim) float32, the GRU's hidden state at every step.
+    `content_dropout`: in training, the probability that a window's content features are zeroed
+    (a "dropout" rng is then needed). `input_scale`: how frames become floats (`scale_frames`).
     """
 
     use_content: bool
@@ -246,6 +260,8 @@ class ModalityEncoder(nn.Module):
     max_pool_by_slices: bool = False
     fused_batch_norm: bool = False
     max_pool_block_gradient: bool = False
+    content_dropout: float = 0.0
+    input_scale: str = "linear"
 
     @nn.compact
     def __call__(self, frames: jax.Array | None, flow: jax.Array | None, train: bool) -> jax.Array:
@@ -265,9 +281,17 @@ class ModalityEncoder(nn.Module):
         parts = []
         if self.use_content:
             # Dropped before the ResNet, not after: identical result, a fifteenth less work.
-            content = frames[:, 1:].astype(jnp.float32) / 255.0
+            content = scale_frames(frames[:, 1:], self.input_scale)
             content = downscale(content, self.downscale).astype(self.dtype)
-            parts.append(stream(name="content")(content, train))
+            content_BxTxC = stream(name="content")(content, train)
+            if train and self.content_dropout > 0.0:
+                # Whole windows lose their content features (no rescaling): the joint projection
+                # must then predict from the motion stream and the other modality alone.
+                keep = jax.random.bernoulli(
+                    self.make_rng("dropout"), 1.0 - self.content_dropout, (content.shape[0], 1, 1)
+                )
+                content_BxTxC = content_BxTxC * keep.astype(content_BxTxC.dtype)
+            parts.append(content_BxTxC)
         if self.use_motion:
             # Flow is in pixels of the full-size frame; pooling shrinks pixels by the same factor.
             motion = downscale(flow.astype(jnp.float32), self.downscale) / self.downscale

@@ -16,6 +16,11 @@ parameterised, and its batch key is not read. With one stream of a modality remo
 projection takes the other stream alone. `no_text`: no text branch, F_fused = F_vt. `text_only`: no
 visual or tactile streams; the paper does not say what queries the text then, so a learned query
 vector of F_vt's width (2d) does, and F_fused is the gated text attention output alone.
+
+The diagnosis ladder's ablations (`config.LADDER_ABLATIONS`) have no visual streams. There is then no
+other modality to attend to, so the tactile features attend to themselves through the
+tactile-to-visual attention module, F_vt = mean over time of MHA(F_t, F_t, F_t) (B, d): the pooled
+vector still leaves through an attention output projection, GradNorm's last shared layer.
 """
 
 from __future__ import annotations
@@ -132,19 +137,26 @@ class ViTacPhys(nn.Module):
             "max_pool_block_gradient": cfg.max_pool_block_gradient,
         }
         if cfg.uses_visual_tactile:
-            self.visual = ModalityEncoder(
-                "visual_content" in streams, "visual_motion" in streams, **encoder
-            )
-            self.tactile = ModalityEncoder(
-                "tactile_content" in streams, "tactile_motion" in streams, **encoder
-            )
             attention = {
                 "num_heads": cfg.num_heads,
                 "qkv_features": cfg.model_dim,
                 "out_features": cfg.model_dim,
                 "dtype": dtype,
             }
-            self.vt_attention = CrossAttention(**attention)
+            if cfg.uses_visual:
+                self.visual = ModalityEncoder(
+                    "visual_content" in streams,
+                    "visual_motion" in streams,
+                    content_dropout=cfg.visual_content_dropout,
+                    **{**encoder, "downscale": cfg.visual_downscale},
+                )
+                self.vt_attention = CrossAttention(**attention)
+            self.tactile = ModalityEncoder(
+                "tactile_content" in streams,
+                "tactile_motion" in streams,
+                input_scale=cfg.tactile_input_scale,
+                **encoder,
+            )
             self.tv_attention = CrossAttention(**attention)
         else:
             self.text_query = LearnedQuery(2 * cfg.model_dim)
@@ -164,22 +176,27 @@ class ViTacPhys(nn.Module):
         features, aux = {}, {}
         if cfg.uses_visual_tactile:
             streams = cfg.streams
-            f_v = self.visual(
-                batch["rgb"] if "visual_content" in streams else None,
-                batch["rgb_flow"] if "visual_motion" in streams else None,
-                train,
-            )
             f_t = self.tactile(
                 batch["tactile"] if "tactile_content" in streams else None,
                 batch["tactile_flow"] if "tactile_motion" in streams else None,
                 train,
             )
-            # Visual queries attend to tactile keys and values, tactile queries to visual ones.
-            k_t, v_t = self.vt_attention.keys_values(f_t)
+            aux["tactile_features"] = f_t
+            if cfg.uses_visual:
+                f_v = self.visual(
+                    batch["rgb"] if "visual_content" in streams else None,
+                    batch["rgb_flow"] if "visual_motion" in streams else None,
+                    train,
+                )
+                # Visual queries attend to tactile keys and values, tactile queries to visual ones.
+                k_t, v_t = self.vt_attention.keys_values(f_t)
+                vt = self.vt_attention.attend(f_v, k_t, v_t)
+                features["vt_context"], aux["vt_attention"] = vt
+                aux["visual_features"] = f_v
+            else:
+                f_v = f_t  # no visual streams: the tactile features attend to themselves
             k_v, v_v = self.tv_attention.keys_values(f_v)
-            features["vt_context"], aux["vt_attention"] = self.vt_attention.attend(f_v, k_t, v_t)
             features["tv_context"], aux["tv_attention"] = self.tv_attention.attend(f_t, k_v, v_v)
-            aux["visual_features"], aux["tactile_features"] = f_v, f_t
         if cfg.uses_text:
             features["text_key"], features["text_value"] = self.text.keys_values(batch["text"])
         return features, aux
@@ -192,9 +209,10 @@ class ViTacPhys(nn.Module):
         aux = {}
         parts = []
         if cfg.uses_visual_tactile:
-            vt_BxTxD = self.vt_attention.project(features["vt_context"])
-            tv_BxTxD = self.tv_attention.project(features["tv_context"])
-            f_vt_BxF = jnp.mean(jnp.concatenate([vt_BxTxD, tv_BxTxD], axis=-1), axis=1)
+            directions = [self.tv_attention.project(features["tv_context"])]
+            if cfg.uses_visual:
+                directions.insert(0, self.vt_attention.project(features["vt_context"]))
+            f_vt_BxF = jnp.mean(jnp.concatenate(directions, axis=-1), axis=1)
             aux["f_vt"] = f_vt_BxF
             parts.append(f_vt_BxF)
         else:
@@ -204,7 +222,14 @@ class ViTacPhys(nn.Module):
         if cfg.uses_text:
             text = self.text(f_vt_BxF, features["text_key"], features["text_value"], text_mask)
             aux["text_attention"], aux["text_gate"] = text["attention"], text["gate"]
-            parts.append(text["gated"])
+            gated_BxP = text["gated"]
+            if train and cfg.text_dropout > 0.0:
+                # Whole windows lose their text (no rescaling), as the visual content may.
+                keep = jax.random.bernoulli(
+                    self.make_rng("dropout"), 1.0 - cfg.text_dropout, (gated_BxP.shape[0], 1)
+                )
+                gated_BxP = gated_BxP * keep
+            parts.append(gated_BxP)
         f_fused_BxF = jnp.concatenate(parts, axis=-1)
         aux["f_fused"] = f_fused_BxF
         f_fused_BxF = self.dropout(f_fused_BxF, deterministic=not train)

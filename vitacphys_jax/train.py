@@ -29,7 +29,7 @@ import numpy as np
 import optax
 from flax import traverse_util
 
-from vitacphys_jax import ordinal
+from vitacphys_jax import augment, ordinal
 from vitacphys_jax.batch_spec import batch_spec
 from vitacphys_jax.config import SEED_LOOPS, ModelConfig, TrainConfig
 from vitacphys_jax.gradnorm import per_task_grad_norms
@@ -206,8 +206,17 @@ def build_train_phases(
     per_task = train_cfg.task_weighting == "gradnorm"
     num_tasks = len(TASKS)
 
+    augmenting = train_cfg.rgb_augment != "none"
+
     def gradients(state: TrainState, batch: Mapping[str, jax.Array]) -> StepGradients:
         step_key = jax.random.fold_in(state.key, state.step)
+        # The top's dropout keeps the step key itself when nothing else draws, so that runs
+        # without augmentation or trunk dropout repeat the numbers they gave before these existed.
+        if augmenting or model_cfg.trunk_dropout:
+            step_key, augment_key, trunk_key = jax.random.split(step_key, 3)
+        if augmenting:
+            batch = augment.augment_batch(augment_key, batch, train_cfg.rgb_augment)
+        trunk_rngs = {"dropout": trunk_key} if model_cfg.trunk_dropout else {}
         trunk_params, top_params = split_params(state.params)
 
         def trunk_fn(p):
@@ -217,6 +226,7 @@ def build_train_phases(
                 True,
                 method=ViTacPhys.trunk,
                 mutable=["batch_stats"],
+                rngs=trunk_rngs,
             )
             return features, mutated.get("batch_stats", {})
 

@@ -1,4 +1,9 @@
-"""The 60-object catalogue: seven categories of everyday objects with known true properties.
+"""The 72-object catalogue: seven categories of everyday objects with known true properties.
+
+60 objects stand for the paper's human dataset (at least 8 per category: 9 cups and mugs,
+bottles, boxes and packages and rubber toys, 8 cans, fruit and sponges and foam); the other 12 are
+the six out-of-distribution look-alike pairs, which the paper keeps out of pretraining and
+policy training (`data_pipeline.splits` leaves them out of every split by default).
 
 Each entry gives a look (shape, size, colour, material, finish, fill) and nominal physical
 properties; a seed jitters sizes (log-normal, sigma 0.04) and, more strongly, the properties a
@@ -141,6 +146,21 @@ ENTRIES = (
     Entry("rubber_brick", "soft toy brick", "rubber_toys", "brick", (60, 60, 60), 70, 3.0, 1.00, 5.0, "matte rubber", "smooth", colours=("red", "yellow", "blue", "green")),
     Entry("ball_hard", "red rubber ball", "rubber_toys", "ball", (66, 66, 66), 120, 8.0, 1.00, 3.0, "matte rubber", "smooth", colours=("red",), ood_pair="ood_ball"),
     Entry("ball_soft", "red rubber ball", "rubber_toys", "ball", (66, 66, 66), 120, 0.3, 1.00, 16, "matte rubber", "smooth", colours=("red",), ood_pair="ood_ball"),
+    # second batch: two more objects in every category but cups and mugs (60 non-OOD in all).
+    # Appended, not filed under their categories: make_catalogue draws from one rng in table
+    # order, so the objects above keep the sizes, colours and properties they had without them.
+    Entry("ketchup_bottle", "squeeze sauce bottle", "bottles", "bottle", (60, 60, 190), 560, 4.0, 0.60, 10, "matte plastic", "smooth", colours=("red", "yellow")),
+    Entry("pill_bottle", "pill bottle", "bottles", "bottle", (45, 45, 95), 70, 15, 0.45, 2.5, "matte plastic", "smooth", colours=("white", "orange")),
+    Entry("juice_box", "juice box", "boxes_packages", "carton", (40, 63, 105), 215, 4.0, 0.60, 4.0, "coated cardboard", "smooth", "full", ("orange", "green", "yellow")),
+    Entry("pasta_box", "spaghetti box", "boxes_packages", "box", (42, 75, 265), 520, 6.0, 0.55, 5.0, "glossy cardboard", "smooth", colours=("blue", "yellow", "red")),
+    Entry("coffee_tin", "coffee tin", "cans", "can", (86, 86, 140), 430, 45, 0.45, R, "matte printed tin", "smooth", colours=("red", "black", "navy")),
+    Entry("ball_tube", "tennis ball can", "cans", "can", (72, 72, 250), 210, 8.0, 0.55, 4.0, "glossy plastic", "smooth", colours=("yellow", "white")),
+    Entry("mango", "mango", "fruit", "fruit", (70, 95, 65), 200, 4.0, 0.75, 6.0, "waxy skin", "smooth", colours=("green", "orange", "red")),
+    Entry("plum", "plum", "fruit", "fruit", (54, 54, 50), 65, 5.0, 0.45, 2.5, "glossy skin", "smooth", colours=("purple", "red")),
+    Entry("bath_pouf", "mesh bath pouf", "sponges_foam", "ball", (85, 85, 80), 35, 0.05, 1.20, 30, "mesh netting", "textured", colours=("pink", "blue", "purple", "teal")),
+    Entry("yoga_block", "foam yoga block", "sponges_foam", "box", (76, 150, 230), 200, 4.0, 1.20, 8.0, "dense foam", "textured", colours=("purple", "blue", "grey")),
+    Entry("lacrosse_ball", "solid rubber ball", "rubber_toys", "ball", (64, 64, 64), 145, 20, 1.20, 3.0, "matte rubber", "smooth", colours=("white", "orange", "yellow")),
+    Entry("rubber_pig", "squeaky vinyl pig", "rubber_toys", "duck", (65, 90, 55), 75, 0.9, 0.60, 14, "glossy vinyl", "smooth", colours=("pink",)),
 )
 # fmt: on
 
@@ -263,7 +283,11 @@ def _mass_spread(e: Entry) -> float:
 
 
 def make_catalogue(seed: int = 0) -> tuple[ObjectSpec, ...]:
-    """The 60 objects for `seed` (deterministic): jittered sizes, properties and colours."""
+    """The 72 objects for `seed` (deterministic): jittered sizes, properties and colours.
+
+    One rng draws for every entry in `ENTRIES` order, so an entry's draws depend on the entries
+    before it: entries are appended, never inserted, to keep the existing objects as they were.
+    """
     rng = np.random.default_rng(np.random.SeedSequence([seed, 4]))
     pair_draws: dict[str, tuple] = {}
     specs = []
@@ -336,7 +360,8 @@ def make_catalogue(seed: int = 0) -> tuple[ObjectSpec, ...]:
 
 def subset(specs, per_category: int, include_ood: bool = True) -> tuple[ObjectSpec, ...]:
     """The first `per_category` non-OOD objects of every category, plus (optionally) the first OOD
-    pair found, in catalogue order. Used by small presets."""
+    pair found, in catalogue order. Used by small presets; with `per_category <= 6` the objects
+    come from the first batch of `ENTRIES` only, so the second batch leaves such subsets alone."""
     out, counts, pair = [], {c: 0 for c in CATEGORIES}, None
     for s in specs:
         if s.ood_pair:

@@ -159,12 +159,25 @@ class Lab:
     # --- reset / step ---------------------------------------------------------------------------
     def sample_script(self, key, episode: Episode, object_pos, object_yaw) -> tuple[Script, dict]:
         """The trial's wrist plan and hand posture (per-trial variation of a person)."""
-        k = jax.random.split(key, 13)
-        u = lambda i, lo, hi: jax.random.uniform(k[i], (), minval=lo, maxval=hi)  # noqa: E731
-        hx, hy, hz = episode.half[0], episode.half[1], episode.half[2]
+        # One key per draw, each used once: two draws from one key are monotone functions of the
+        # same bits (normal(k) and uniform(k) included), so they would move in lockstep.
+        # Partitionable threefry makes split(key, n)[i] independent of n: a wider split leaves
+        # the draws of indices below 13 unchanged.
+        k = jax.random.split(key, 15)
+
+        def u(i, lo, hi):
+            return jax.random.uniform(k[i], (), minval=lo, maxval=hi)
+
+        def u_where(i, cond, lo_hi_true, lo_hi_false):
+            # One draw whose range depends on `cond` (two draws from k[i] would reuse the key).
+            lo = jnp.where(cond, lo_hi_true[0], lo_hi_false[0])
+            hi = jnp.where(cond, lo_hi_true[1], lo_hi_false[1])
+            return u(i, lo, hi)
+
+        hx, hz = episode.half[0], episode.half[2]
         height = 2.0 * hz
         tall = height > 0.12
-        frac = jnp.where(tall, u(0, 0.55, 0.75), u(0, 0.40, 0.60))
+        frac = u_where(0, tall, (0.55, 0.75), (0.40, 0.60))
         pad_z = jnp.clip(frac * height, 0.021, jnp.maximum(height - 0.008, 0.021))
         theta_c = self.theta_for_width(hx, 0)
         wrist_z = pad_z - 0.5 * (self.pad_height(theta_c, 0) + self.pad_height(self.theta_for_width(hx, 1), 1))
@@ -181,8 +194,8 @@ class Lab:
         protocol = episode.protocol
         shaking = protocol == SHAKING
         pinch = protocol == PINCH
-        lift_speed = jnp.where(shaking, u(6, 0.22, 0.28), u(6, 0.10, 0.16)) / world.FPS
-        lift_height = jnp.where(pinch, 0.0, jnp.where(shaking, u(7, 0.03, 0.04), u(7, 0.06, 0.10)))
+        lift_speed = u_where(6, shaking, (0.22, 0.28), (0.10, 0.16)) / world.FPS
+        lift_height = jnp.where(pinch, 0.0, u_where(7, shaking, (0.03, 0.04), (0.06, 0.10)))
         # Shake direction: sideways, mostly across the pinch axis (a wrist swing), partly along it.
         beta = u(8, 1.0, 2.14)
         shake_dir = jnp.cos(beta) * ex + jnp.sin(beta) * ey
@@ -199,7 +212,7 @@ class Lab:
             shake_dir=shake_dir,
             engaged=jnp.where(pinch, jnp.array([True, True, False]), jnp.array([True, True, True])),
         )
-        posture = {"thumb_rot": 0.08 * jax.random.normal(k[8]), "curl": u(2, 0.8, 1.4)}
+        posture = {"thumb_rot": 0.08 * jax.random.normal(k[13]), "curl": u(14, 0.8, 1.4)}
         return script, posture
 
     def initial_hand(self, episode: Episode, posture) -> jax.Array:

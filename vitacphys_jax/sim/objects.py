@@ -1,7 +1,7 @@
 """What an object of the lab is: its contact shape, physical parameters and visible parts.
 
 An `ObjectSpec` is plain data. `world.object_model_fields` turns it into model fields;
-`camera.py` draws its `VisualPart`s; the catalogue (`catalogue.py`) makes sixty of them.
+`camera.py` draws its `VisualPart`s; the catalogue (`catalogue.py`) makes 72 of them.
 
 Contact shapes are those MJX's JAX backend collides analytically against box pads: "box",
 "capsule" (cylinders stand for cups, bottles and cans: their sides are a capsule's cylindrical

@@ -1,8 +1,10 @@
 """Dataset-generation presets for the simulated lab.
 
-- `paper`: the paper's dataset, 60 objects x 2 protocols x 15 trials = 1,800 human episodes,
-  five measurement trials per property (for a GPU).
-- `default`: all 60 objects, 2 trials per protocol = 240 episodes, five measurement trials;
+- `paper`: the paper's dataset, all 72 objects x 2 protocols x 15 trials = 2,160 human
+  episodes, five measurement trials per property (for a GPU). The 60 non-OOD objects' 1,800
+  episodes are the paper's human dataset; the 12 OOD look-alikes' 360 are extra, outside every
+  split unless asked for (`data_pipeline.splits`, `ood="test"`).
+- `default`: all 72 objects, 2 trials per protocol = 288 episodes, five measurement trials;
   what the main job generates on a 2-core CPU in a few minutes.
 - `tiny`: 3 non-OOD objects per category plus one OOD pair (23 objects), 1 trial per protocol,
   2 measurement trials; for tests (the held-out split still has objects in every subset).

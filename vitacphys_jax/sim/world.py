@@ -12,7 +12,7 @@ physics step); joint ranges give the compression limit.
 
 Everything that differs between objects -- sizes, mass, inertia, centre of mass, friction, jaw
 stiffness, damping, inertia and range, visual sizes, poses and colours -- lives in batched
-`mjx.Model` fields, so one compiled rollout serves all 60 objects.
+`mjx.Model` fields, so one compiled rollout serves every object of the catalogue.
 
 Visual geoms (group 2) are drawn by `camera.py` and never collide. The main visual body of an
 object has a box, a cylinder and an ellipsoid slot (one is shown); four accessory slots add
