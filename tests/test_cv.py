@@ -8,12 +8,12 @@ and trains nothing.
 
 import contextlib
 import io
-import json
 
 import h5py
 import jax
 import numpy as np
 import pytest
+from cli_helpers import read, run
 from scipy import stats
 from sklearn import metrics as skm
 
@@ -48,18 +48,6 @@ def common(dataset, out, *extra):
         "--val-windows-per-episode 2 --no-progress --no-compile-cache --flow-processes 0"
     )
     return ["--data", str(dataset), "--out", str(out), *fixed.split(), *extra]
-
-
-def run(main, argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
-
-
-def read(path):
-    with open(path) as f:
-        return json.load(f)
 
 
 @pytest.fixture(scope="module")
