@@ -4,6 +4,8 @@ import contextlib
 import io
 import json
 
+from data_pipeline.synthetic import PRESETS, write_synthetic_dataset
+
 
 def run(main, argv):
     """(exit code, stdout, stderr) of `main(argv)`, its output captured."""
@@ -16,3 +18,10 @@ def run(main, argv):
 def read(path):
     with open(path) as f:
         return json.load(f)
+
+
+def tiny_synthetic_dataset(tmp_path_factory):
+    """The synthetic `tiny` dataset in a fresh temporary folder; returns its path."""
+    path = tmp_path_factory.mktemp("data") / "tiny"
+    write_synthetic_dataset(path, PRESETS["tiny"])
+    return path

@@ -13,14 +13,13 @@ import h5py
 import jax
 import numpy as np
 import pytest
-from cli_helpers import read, run
+from cli_helpers import read, run, tiny_synthetic_dataset
 from scipy import stats
 from sklearn import metrics as skm
 
 from data_pipeline import learnability
 from data_pipeline.dataset_format import list_episode_ids, read_objects_table
 from data_pipeline.splits import make_split
-from data_pipeline.synthetic import PRESETS, write_synthetic_dataset
 from experiments import (
     ablation_modalities,
     combine_runs,
@@ -37,9 +36,7 @@ FOLDS = 2
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    path = tmp_path_factory.mktemp("data") / "tiny"
-    write_synthetic_dataset(path, PRESETS["tiny"])
-    return path
+    return tiny_synthetic_dataset(tmp_path_factory)
 
 
 def common(dataset, out, *extra):

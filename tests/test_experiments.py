@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from cli_helpers import read, run
+from cli_helpers import read, run, tiny_synthetic_dataset
 from scipy import stats
 from sklearn import metrics as skm
 
@@ -55,9 +55,7 @@ from vitacphys_jax.train import NonFiniteLossError
 
 @pytest.fixture(scope="session")
 def dataset(tmp_path_factory):
-    path = tmp_path_factory.mktemp("data") / "tiny"
-    write_synthetic_dataset(path, PRESETS["tiny"])
-    return path
+    return tiny_synthetic_dataset(tmp_path_factory)
 
 
 def common(dataset, out, *extra):

@@ -16,18 +16,16 @@ def test_validation_loss_matches_sklearn_log_loss_and_mse():
     k_true = np.exp(rng.normal(0.5, 1.2, m))
     k_pred = k_true * np.exp(rng.normal(0.0, 0.4, m))
     mu, sigma = 0.3, 1.7
-    weight = rng.integers(0, 2, m).astype(float)
-    weight[0] = 1.0
-    keep = weight > 0
-    z = lambda k: (np.log(k) - mu) / sigma
+
+    def z(k):
+        return (np.log(k) - mu) / sigma
+
     expected = (
-        skm.log_loss(mass_y[keep], mass_p[keep], labels=[0, 1, 2])
-        + skm.log_loss(fric_y[keep], fric_p[keep], labels=[0, 1, 2])
-        + skm.mean_squared_error(z(k_true[keep]), z(k_pred[keep]))
+        skm.log_loss(mass_y, mass_p, labels=[0, 1, 2])
+        + skm.log_loss(fric_y, fric_p, labels=[0, 1, 2])
+        + skm.mean_squared_error(z(k_true), z(k_pred))
     )
-    got = model_selection.validation_loss(
-        mass_p, fric_p, k_pred, mass_y, fric_y, k_true, mu, sigma, weight
-    )
+    got = model_selection.validation_loss(mass_p, fric_p, k_pred, mass_y, fric_y, k_true, mu, sigma)
     assert got == pytest.approx(expected, rel=1e-9)
 
 
@@ -46,7 +44,7 @@ def test_validation_loss_hand_example_and_empty():
     assert got == pytest.approx(np.log(2) + np.log(4) + 1.0)
     with pytest.raises(ValueError, match="no validation windows"):
         model_selection.validation_loss(
-            np.ones((1, 3)) / 3, np.ones((1, 3)) / 3, np.ones(1), [0], [0], np.ones(1), 0, 1, [0]
+            np.ones((0, 3)) / 3, np.ones((0, 3)) / 3, np.ones(0), [], [], np.ones(0), 0, 1
         )
 
 

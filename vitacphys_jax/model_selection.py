@@ -21,8 +21,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vitacphys_jax.config import MODEL_SELECTIONS  # noqa: F401  (re-exported)
-
 _PROB_FLOOR = 1e-12
 
 
@@ -35,16 +33,14 @@ def validation_loss(
     stiffness_label_M: np.ndarray,
     mu: float,
     sigma: float,
-    weight_M: np.ndarray | None = None,
 ) -> float:
-    """L_val of one seed's validation windows (host arrays; stiffness in N/mm, mu and sigma of the
-    seed's normaliser). weight_M: 0 drops a padded window (default: all windows count)."""
-    w = np.ones(len(mass_class_M)) if weight_M is None else np.asarray(weight_M, np.float64)
-    if w.sum() <= 0:
-        raise ValueError("validation_loss: no validation windows (all weights are 0)")
+    """L_val of one seed's validation windows (host arrays, padding already dropped; stiffness in
+    N/mm, mu and sigma of the seed's normaliser)."""
+    if len(mass_class_M) == 0:
+        raise ValueError("validation_loss: no validation windows")
 
     def mean(x):
-        return float(np.sum(w * x) / np.sum(w))
+        return float(np.mean(x))
 
     total = 0.0
     for probs, labels in ((mass_probs_Mx3, mass_class_M), (friction_probs_Mx3, friction_class_M)):
