@@ -207,9 +207,22 @@ def _run_section(run_dir: Path, results: dict, config: dict) -> list[str]:
     if results.get("combined_from"):  # rows trained as separate runs (experiments.combine_runs)
         return lines + [
             "",
-            f"- Combined by `{_portable(results['command'])}`; preset `{results['preset']}`; "
-            f"seeds {config['seeds']}; epochs {', '.join(map(str, epochs))}; each row's run:",
+            (f"- Combined by `{_portable(results['command'])}`; preset `{results['preset']}`; "
+            f"seeds {config['seeds']}; epochs {', '.join(map(str, epochs))}; each row's run:"),
             *("  " + _portable_json(line) for line in tables.source_lines(results)),
+            dataset,
+            "",
+        ]
+    if results.get("merged_from"):  # seeds trained as separate runs (experiments.merge_seeds)
+        return lines + [
+            "",
+            (f"- Merged by `{_portable(results['command'])}`; preset `{results['preset']}`; "
+            f"seeds {config['seeds']}; epochs {', '.join(map(str, epochs))}; each seed's run:"),
+            *(
+                f"  - seeds {m['seeds']}: `{_portable(m['command'])}` ({m['device']}, "
+                f"{m['wall_time_s']:.0f} s, finished {m['finished']})"
+                for m in results["merged_from"]
+            ),
             dataset,
             "",
         ]
