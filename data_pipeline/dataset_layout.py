@@ -79,7 +79,17 @@ REQUIRED_ATTRS = {
     "contact_index": int,
     "fps": float,
 }
-OPTIONAL_ATTRS = {"dropped": bool, "over_force": bool}
+OPTIONAL_ATTRS = {
+    "dropped": bool,
+    "over_force": bool,
+    "outcome": str,
+    "held_s": float,
+    "judged_index": int,
+    "gbar": float,
+    "gbar_n": float,
+}
+# The grasp evaluator's verdicts (`outcome` attribute; vitacphys_jax.sim.outcomes.OUTCOMES).
+OUTCOMES = ("clean", "over_force", "failure")
 
 
 class Problem(NamedTuple):

@@ -23,6 +23,7 @@ from data_pipeline.dataset_layout import (
     ID_PATTERN,
     N_PRECONTACT,
     OPTIONAL_ATTRS,
+    OUTCOMES,
     PROTOCOLS,
     QPOS_DIM,
     REQUIRED_ARRAYS,
@@ -132,6 +133,24 @@ def check_episode_attrs(attrs: dict[str, Any], file: str, n_frames: int | None) 
         problems.append(
             Problem(file, "@embodiment", f"{embodiment!r}, expected one of {EMBODIMENTS}")
         )
+    outcome = attrs.get("outcome")
+    if isinstance(outcome, str):
+        if outcome not in OUTCOMES:
+            problems.append(Problem(file, "@outcome", f"{outcome!r}, expected one of {OUTCOMES}"))
+        # The verdict and the flags are one judgement: a drop fails, a clean grasp crushed nothing.
+        elif attrs.get("dropped") is True and outcome != "failure":
+            problems.append(Problem(file, "@outcome", f"{outcome!r} but the object was dropped"))
+        elif attrs.get("over_force") is True and outcome == "clean":
+            problems.append(Problem(file, "@outcome", "'clean' but over_force is set"))
+        elif attrs.get("over_force") is False and outcome == "over_force":
+            problems.append(Problem(file, "@outcome", "'over_force' but over_force is not set"))
+    held = attrs.get("held_s")
+    if isinstance(held, (int, float, np.number)) and not (math.isfinite(held) and held >= 0):
+        problems.append(Problem(file, "@held_s", f"{held!r}, expected a number >= 0"))
+    judged = attrs.get("judged_index")
+    if isinstance(judged, (int, np.integer)) and not isinstance(judged, (bool, np.bool_)):
+        if judged < -1 or (n_frames is not None and judged >= n_frames):
+            problems.append(Problem(file, "@judged_index", f"{judged}, expected -1 <= j < T"))
     trial = attrs.get("trial")
     if isinstance(trial, (int, np.integer)) and trial < 0:
         problems.append(Problem(file, "@trial", f"{trial} is negative"))

@@ -1,9 +1,11 @@
 """Generate a simulated ViTacPhys dataset with the MJX lab.
 
-    python -m data_pipeline.generate --out DIR [--preset default|paper|tiny] [--seed 0]
+    python -m data_pipeline.generate --out DIR [--preset default|paper|tiny|robot|robot-default|robot-tiny]
+        [--seed 0]
 
 Writes DIR in the format of docs/dataset.md: objects.csv with labels from the simulated
-measurement protocols (and the simulator's true values), one HDF5 file per human demonstration,
+measurement protocols (and the simulator's true values), one HDF5 file per human demonstration
+(or, for the `robot*` presets, per robot teleoperation trial: `data_pipeline.robot_episodes`),
 ontology.json, manifest.json, and two figures (label distributions, contact sheet).
 
 Deterministic for a seed: every trial draws its randomness from a key folded from the seed and
@@ -47,7 +49,7 @@ from data_pipeline.episode_writer import EpisodeWriter
 from data_pipeline.ontology import write_ontology
 from data_pipeline.workers import default_processes, spawn_pool
 from vitacphys_jax import contact
-from vitacphys_jax.sim import catalogue, measurement, presets, rollout
+from vitacphys_jax.sim import catalogue, measurement, presets, robot_objects, rollout
 from vitacphys_jax.sim import env as env_lib
 
 PRE, POST = 5, 30  # frames kept before the detected contact onset, and from it on
@@ -72,9 +74,14 @@ class Trial:
 
 
 def select_objects(preset: presets.GeneratorPreset, seed: int):
-    specs = catalogue.make_catalogue(seed)
+    if preset.embodiment == "robot":
+        specs = robot_objects.robot_objects(seed)
+    else:
+        specs = catalogue.make_catalogue(seed)
     if preset.per_category is not None:
         specs = catalogue.subset(specs, preset.per_category)
+    if preset.max_objects is not None:
+        specs = specs[: preset.max_objects]
     return tuple(specs)
 
 
@@ -142,12 +149,25 @@ def _outcome(rec: dict, b: int, c: int, spec) -> tuple[bool, bool]:
     return dropped, over
 
 
-def measure_objects(out: Path, specs, preset, seed, batch, progress) -> tuple[list[dict], dict]:
-    """objects.csv rows from the simulated protocols (reused when a complete table exists)."""
+MEASURE_EMBODIMENT = "human"  # the labels come from the human rig's protocols, for every preset
+
+
+def measure_objects(out: Path, specs, preset, seed, batch, progress, population=None) -> tuple[list[dict], dict]:
+    """objects.csv rows from the simulated protocols (reused when a complete table exists).
+
+    population: the catalogue `specs` are drawn from (default: `specs` itself). Each object's
+    pinch keys and scale readings follow from its index there, and the friction rig measures the
+    whole population in one draw, so an object measured as part of a subset (the robot presets)
+    gets the draws it gets when the whole population is measured (the `default` and `paper`
+    presets, for the same number of trials).
+    """
     if (out / OBJECTS_FILE).is_file():
         rows = read_objects_table(out)
         if [r["object_id"] for r in rows] == [s.object_id for s in specs]:
             return rows, {"reused": True}
+    population = tuple(specs) if population is None else tuple(population)
+    pos = {s.object_id: i for i, s in enumerate(population)}
+    measured = [pos[s.object_id] for s in specs]
     cfg = measurement.MeasurementConfig(n_trials=preset.measurement_trials)
     tac_cfg = env_lib.EnvConfig().tactile
     rng = np.random.default_rng(np.random.SeedSequence([seed, 11]))
@@ -157,14 +177,14 @@ def measure_objects(out: Path, specs, preset, seed, batch, progress) -> tuple[li
         (json.dumps({"pads": ["thumb", "index", "middle"], "a_newton": a_3.tolist(), "b_newton": b_3.tolist(),
                      "true_a_newton": list(tac_cfg.calib_a), "true_b_newton": list(tac_cfg.calib_b)}, indent=1) + "\n").encode(),
     )
-    trials = [Trial(KIND_PINCH, i, "pinch", k) for i in range(len(specs)) for k in range(cfg.n_trials)]
-    stiff = np.full((len(specs), cfg.n_trials), np.nan)
+    trials = [Trial(KIND_PINCH, i, "pinch", k) for i in measured for k in range(cfg.n_trials)]
+    stiff = np.full((len(population), cfg.n_trials), np.nan)
     pending = trials
     for attempt in range(MAX_ATTEMPTS):
         failed = []
         chunks = list(_chunks(pending, batch))
         for _, chunk in tqdm(chunks, desc=f"stiffness pinches{' (retry)' if attempt else ''}", disable=not progress, leave=False):
-            rec, _ = _run_batch(preset.embodiment, specs, chunk, seed, batch, preset.n_frames)
+            rec, _ = _run_batch(MEASURE_EMBODIMENT, population, chunk, seed, batch, preset.n_frames)
             for b, t in enumerate(chunk):
                 trial_rng = np.random.default_rng(np.random.SeedSequence([seed, 13, t.object_index, t.trial, t.attempt]))
                 try:
@@ -177,17 +197,17 @@ def measure_objects(out: Path, specs, preset, seed, batch, progress) -> tuple[li
         if not pending:
             break
     if pending:
-        bad = sorted({specs[t.object_index].object_id for t in pending})
+        bad = sorted({population[t.object_index].object_id for t in pending})
         raise RuntimeError(f"stiffness pinches failed {MAX_ATTEMPTS} times for {bad}")
-    fric = measurement.friction_trials(rng, np.array([s.friction for s in specs]), cfg)
+    fric = measurement.friction_trials(rng, np.array([s.friction for s in population]), cfg)[measured]
     if not np.all(np.isfinite(fric)):
         bad = [specs[i].object_id for i in np.flatnonzero(~np.isfinite(fric).all(axis=1))]
         raise RuntimeError(f"friction rig: no sliding within the tilt range for {bad}")
     rows = []
-    for i, spec in enumerate(specs):
+    for j, (i, spec) in enumerate(zip(measured, specs)):
         obj_rng = np.random.default_rng(np.random.SeedSequence([seed, 17, i]))
         mass = measurement.scale_readings(obj_rng, spec.mass_kg, cfg)
-        rows.append(measurement.object_row(spec, mass, stiff[i], fric[i]))
+        rows.append(measurement.object_row(spec, mass, stiff[i], fric[j]))
     write_objects_table(out, rows)
     return read_objects_table(out), {"reused": False, "calibration_a": a_3.tolist(), "calibration_b": b_3.tolist()}
 
@@ -352,6 +372,15 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
     if write_processes is None:
         write_processes = default_processes() if sim_processes == 1 else 0
     preset = presets.get(preset_name)
+    if preset.embodiment == "robot":
+        # The teleoperator acts on the measured labels: measure first, then simulate, here.
+        if sim_processes > 1 or measure_alongside:
+            raise ValueError(f"preset {preset.name}: robot presets run in one process "
+                             "(no --sim-processes or --measure-alongside)")
+        from data_pipeline import robot_episodes
+
+        return robot_episodes.generate(out_dir, preset, seed, batch, progress=progress, write_figs=write_figs,
+                                       compile_cache=compile_cache, write_processes=write_processes)
     out = Path(out_dir)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     if compile_cache:
@@ -393,6 +422,11 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
         if pool is not None:
             pool.shutdown(cancel_futures=True)
     summary.update(counts, episodes_s=time.time() - t_episodes)
+    return finish_dataset(out, summary, t0, write_figs)
+
+
+def finish_dataset(out: Path, summary: dict, t0: float, write_figs: bool) -> dict:
+    """Figures (optional) and manifest.json of a generated folder; `summary` with their times."""
     if write_figs:
         ts = time.time()
         figures.write_figures(out)
@@ -425,6 +459,15 @@ def print_summary(summary: dict, console: Console | None = None) -> None:
         ("episode phase wall time (s)", f"{summary['episodes_s']:.1f}"),
         ("total time (s)", f"{summary['total_s']:.1f}"),
     ]
+    if "clean" in summary:  # robot teleoperation: the evaluator's verdicts
+        g = summary.get("gbar_n_clean_range")
+        rows[4:6] = [
+            ("clean successes", summary["clean"]),
+            ("over-force successes", summary["over_force"]),
+            ("failures (dropped or not held)", summary["failure"]),
+            ("of which dropped", summary["dropped"]),
+            ("g-bar of clean successes (N)", f"{g[0]:.2f}-{g[1]:.2f}" if g else "-"),
+        ]
     for k, v in rows:
         table.add_row(k, str(v))
     console.print(table)

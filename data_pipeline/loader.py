@@ -50,6 +50,13 @@ class EpisodeTable:
     contact: np.ndarray  # (N,) int64, c
     dropped: np.ndarray  # (N,) bool
     over_force: np.ndarray  # (N,) bool
+    # (N,) the grasp evaluator's verdict (`outcome` attribute; "" where the episode has none)
+    outcome: tuple[str, ...] = ()
+
+    def clean(self) -> np.ndarray:
+        """(N,) bool: neither flagged dropped / over-force nor judged other than "clean"."""
+        outcome = np.array([o in ("", "clean") for o in self.outcome] or [True] * len(self))
+        return ~self.dropped & ~self.over_force & outcome
 
     def __len__(self) -> int:
         return len(self.episode_id)
@@ -186,6 +193,7 @@ def load_dataset(
         contact=contact_N,
         dropped=np.array([bool(a.get("dropped", False)) for a in attrs]),
         over_force=np.array([bool(a.get("over_force", False)) for a in attrs]),
+        outcome=tuple(str(a.get("outcome", "")) for a in attrs),
     )
     return LoadedDataset(windows, episodes, objects, ontology, dataset_dir, flow_config.key())
 

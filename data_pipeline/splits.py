@@ -5,6 +5,12 @@
 - held_out_object: within each category, objects are allocated to train / val / test by the
   integer allocation closest to 8:1:1 with at least one object in each subset;
 - one_shot: one random object per category trains; every other object is tested (no val);
+- transfer (Table V, human-to-robot): per seed, each in-distribution robot object's clean
+  teleoperation episodes are cut 8:2 into train and test, and one training episode per object
+  (where it has at least three) moves to validation; matched-action human (H) and robot-style
+  (Aug) episodes of those objects join train when the row uses them. Test holds the ID episodes;
+  `transfer_ood_test` gives every OOD object's clean teleoperation episodes (the paper's OOD
+  set). Flagged (not clean) demonstrations are in no subset: they are never trained on.
 - object_cv (ours, not the paper's): object-level K-fold cross-validation. Each category's objects
   (sorted by id, shuffled by the seed) are dealt round-robin into K folds, the dealing going on
   from one category to the next, so that each category is spread over the folds as evenly as
@@ -30,6 +36,12 @@ import numpy as np
 OBJECT_CV = "object_cv"
 # object_cv last: a protocol's index seeds its random stream, so the others' splits stay as they were
 SPLIT_PROTOCOLS = ("in_distribution", "held_out_object", "one_shot", OBJECT_CV)
+# Table V's protocol splits robot datasets by episode source (`transfer_split`), not by make_split;
+# last, for the same reason as object_cv.
+TRANSFER = "transfer"
+ALL_PROTOCOLS = SPLIT_PROTOCOLS + (TRANSFER,)
+# Episode sources of the transfer protocol, by the episodes' `embodiment` attribute.
+TRANSFER_SOURCE_OF = {"robot": "tele", "human": "h", "human-robot-style": "aug"}
 DEFAULT_FOLDS = 5
 OOD_MODES = ("exclude", "test")
 RATIO = (0.8, 0.1, 0.1)
@@ -53,8 +65,8 @@ class Split:
     folds: int | None = None
 
     def __post_init__(self):
-        if self.protocol not in SPLIT_PROTOCOLS:
-            raise ValueError(f"protocol={self.protocol!r}, expected one of {SPLIT_PROTOCOLS}")
+        if self.protocol not in ALL_PROTOCOLS:
+            raise ValueError(f"protocol={self.protocol!r}, expected one of {ALL_PROTOCOLS}")
         if self.protocol == OBJECT_CV:
             _check_fold(self.fold, self.folds)
         elif self.fold is not None or self.folds is not None:
@@ -101,7 +113,7 @@ def held_out_allocation(n_objects: int, category: str = "?") -> tuple[int, int, 
 
 
 def _rng(protocol: str, seed: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed), SPLIT_PROTOCOLS.index(protocol)])
+    return np.random.default_rng([int(seed), ALL_PROTOCOLS.index(protocol)])
 
 
 def _prepare(objects: Sequence[dict], episode_object_ids: Sequence[str], ood: str):
@@ -289,6 +301,88 @@ def object_cv_split(
     )
 
 
+def _transfer_pool(objects, episode_object_ids, episode_embodiment, clean):
+    ids = [r["object_id"] for r in objects]
+    unknown = sorted(set(episode_object_ids) - set(ids))
+    if unknown:
+        raise ValueError(f"episodes refer to objects not in the objects table: {unknown[:5]}")
+    n = len(episode_object_ids)
+    if len(episode_embodiment) != n or len(clean) != n:
+        raise ValueError(
+            f"{n} episode object ids, {len(episode_embodiment)} embodiments, {len(clean)} clean "
+            "flags: one of each per episode"
+        )
+    bad = sorted(set(episode_embodiment) - set(TRANSFER_SOURCE_OF))
+    if bad:
+        raise ValueError(f"embodiments {bad}: expected {sorted(TRANSFER_SOURCE_OF)}")
+    ood_ids = {r["object_id"] for r in objects if r.get("ood_pair")}
+    source = np.array([TRANSFER_SOURCE_OF[e] for e in episode_embodiment], dtype=object)
+    objects_N = np.asarray(list(episode_object_ids), dtype=object)
+    is_ood = np.array([o in ood_ids for o in objects_N], dtype=bool)
+    return source, objects_N, is_ood, np.asarray(clean, dtype=bool), sorted(ood_ids)
+
+
+def transfer_split(
+    objects, episode_object_ids, episode_embodiment, clean, seed: int, sources=("tele",)
+) -> Split:
+    """The transfer protocol's split (see the module docstring) for a row trained on `sources`.
+
+    Args:
+      objects: rows of objects.csv. episode_object_ids, episode_embodiment, clean: `(N,)` per
+        episode (its object, its `embodiment` attribute, and whether it is a clean success or
+        not flagged at all).
+      sources: the row's training data, a subset of ("tele", "aug", "h") holding "tele". The
+        ID test and validation episodes are the same for every `sources` of a seed.
+    """
+    sources = tuple(sources)
+    if "tele" not in sources or set(sources) - set(TRANSFER_SOURCE_OF.values()):
+        raise ValueError(f"sources={sources}: a subset of ('tele', 'aug', 'h') holding 'tele'")
+    source, objects_N, is_ood, clean_N, ood_ids = _transfer_pool(
+        objects, episode_object_ids, episode_embodiment, clean
+    )
+    rng = _rng(TRANSFER, seed)
+    tele = (source == "tele") & ~is_ood & clean_N
+    train, val, test = [], [], []
+    for obj in sorted(set(objects_N[tele])):
+        episodes = np.flatnonzero(tele & (objects_N == obj))
+        shuffled = episodes[rng.permutation(episodes.size)]
+        # An object with a single clean episode trains only; otherwise at least one is tested.
+        n_test = max(round(0.2 * shuffled.size), 1) if shuffled.size >= 2 else 0
+        n_val = 1 if shuffled.size - n_test >= 2 else 0
+        test += list(shuffled[:n_test])
+        val += list(shuffled[n_test : n_test + n_val])
+        train += list(shuffled[n_test + n_val :])
+    tele_objects = set(objects_N[tele])
+    for extra in ("aug", "h"):
+        if extra in sources:
+            pick = (source == extra) & clean_N & np.array([o in tele_objects for o in objects_N])
+            train += list(np.flatnonzero(pick))
+
+    def objects_of(episodes):
+        return tuple(sorted({objects_N[i] for i in episodes}))
+
+    return Split(
+        protocol=TRANSFER,
+        seed=int(seed),
+        train=np.sort(np.asarray(train, dtype=np.int64)),
+        val=np.sort(np.asarray(val, dtype=np.int64)),
+        test=np.sort(np.asarray(test, dtype=np.int64)),
+        train_objects=objects_of(train),
+        val_objects=objects_of(val),
+        test_objects=objects_of(test),
+        ood_objects=tuple(ood_ids),
+    )
+
+
+def transfer_ood_test(objects, episode_object_ids, episode_embodiment, clean) -> np.ndarray:
+    """Episode indices `(M,)` of the transfer protocol's OOD test set: every clean
+    teleoperation episode of an object with an `ood_pair` tag."""
+    source, _, is_ood, clean_N, _ = _transfer_pool(
+        objects, episode_object_ids, episode_embodiment, clean
+    )
+    return np.flatnonzero((source == "tele") & is_ood & clean_N).astype(np.int64)
+
+
 def make_split(
     protocol: str,
     objects,
@@ -320,6 +414,11 @@ def make_split(
             ood,
             fold=0 if fold is None else fold,
             folds=DEFAULT_FOLDS if folds is None else folds,
+        )
+    if protocol == TRANSFER:
+        raise ValueError(
+            f"protocol={protocol!r} needs the episodes' embodiments and outcomes: "
+            "use transfer_split"
         )
     if protocol not in functions:
         raise ValueError(f"protocol={protocol!r}, expected one of {SPLIT_PROTOCOLS}")

@@ -54,6 +54,7 @@ class ScriptSpec:
     fixed: tuple[str, ...] = ()  # option destinations this script sets itself
     multi_row: bool = False
     cross_validation: bool = False  # takes --cv-folds (experiments.cross_validation)
+    transfer: bool = False  # takes --pretrained (the human-to-robot transfer of Table V)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +94,7 @@ class Options:
     stop_after_steps: int | None
     argv: tuple[str, ...]
     cv_folds: int | None = None  # object-level cross-validation folds (None: the paper's protocol)
+    pretrained: Path | None = None  # Table V: the run whose seeds initialise fine-tuned rows
 
 
 def default_preset() -> str:
@@ -319,6 +321,17 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
         action="store_true",
         help="do not keep compiled programs in the cache folder (see README)",
     )
+    if script.transfer:
+        data.add_argument(
+            "--pretrained",
+            type=Path,
+            required=True,
+            help="finished in-distribution run (experiments/in_distribution.py) on the human "
+            "dataset whose labels and ontology the transfer dataset shares; its seed S "
+            "initialises seed S of every fine-tuned row",
+        )
+    else:
+        parser.set_defaults(pretrained=None)
     if script.multi_row:
         run.add_argument(
             "--rows", default=None, help="comma-separated subset of the table's rows (default: all)"
@@ -423,6 +436,7 @@ def parse_options(argv: list[str] | None, script: ScriptSpec) -> Options:
         stop_after_steps=args.stop_after_steps,
         argv=tuple(argv),
         cv_folds=args.cv_folds,
+        pretrained=args.pretrained,
     )
 
 

@@ -22,7 +22,7 @@ from collections.abc import Sequence
 
 from data_pipeline.splits import OBJECT_CV
 from experiments.paired import paired_comparison
-from experiments.paper_reference import TABLE_II, TABLE_III, TABLE_IV, PaperRow
+from experiments.paper_reference import TABLE_II, TABLE_III, TABLE_IV, TABLE_V, PaperRow
 from experiments.tables import HIGHER_IS_BETTER
 
 # Fields a finding may vary; all others must agree for two rows to be compared.
@@ -50,6 +50,15 @@ class Finding:
 
 def _sel(protocol="held_out_object", ablation="none", head="ordinal", weighting="gradnorm"):
     return {"protocol": protocol, "ablation": ablation, "head": head, "weighting": weighting}
+
+
+def _transfer(split: str, init: str, *sources: str) -> dict:
+    """A Table V row: its test split ("id", "ood"), initialisation and training sources."""
+    return {**_sel("transfer"), "split": split, "init": init, "sources": list(sources)}
+
+
+def _table5(split: str, init: str, *sources: str) -> PaperRow:
+    return TABLE_V[(split, init, tuple(sources))]
 
 
 MAIN = ("mass_acc", "stiffness_mape", "friction_acc")
@@ -140,6 +149,47 @@ FINDINGS = (
         TABLE_II["in_distribution"],
         TABLE_II["held_out_object"],
     ),
+    # Table V (Sec. V-B): "With all three data sources, pretraining followed by fine-tuning
+    # improves mass and friction-coefficient accuracy over training from scratch [...] and
+    # reduces stiffness MAPE" on OOD objects.
+    Finding(
+        "pretraining_helps_ood_transfer",
+        "fine-tuning the human-pretrained model beats training from scratch on OOD robot objects",
+        _transfer("ood", "pretrained", "tele", "aug", "h"),
+        _transfer("ood", "scratch", "tele", "aug", "h"),
+        MAIN,
+        _table5("ood", "pretrained", "tele", "aug", "h"),
+        _table5("ood", "scratch", "tele", "aug", "h"),
+    ),
+    # "augmentation alone is not uniformly beneficial": on OOD objects, adding Aug to Tele raises
+    # mass accuracy but lowers friction accuracy and raises stiffness MAPE.
+    Finding(
+        "augmentation_helps_ood_mass",
+        "adding robot-style video to teleoperation raises OOD mass accuracy",
+        _transfer("ood", "pretrained", "tele", "aug"),
+        _transfer("ood", "pretrained", "tele"),
+        ("mass_acc",),
+        _table5("ood", "pretrained", "tele", "aug"),
+        _table5("ood", "pretrained", "tele"),
+    ),
+    Finding(
+        "augmentation_alone_hurts_ood_friction_stiffness",
+        "teleoperation alone beats teleoperation + robot-style video on OOD friction and stiffness",
+        _transfer("ood", "pretrained", "tele"),
+        _transfer("ood", "pretrained", "tele", "aug"),
+        ("stiffness_mape", "friction_acc"),
+        _table5("ood", "pretrained", "tele"),
+        _table5("ood", "pretrained", "tele", "aug"),
+    ),
+    Finding(
+        "matched_human_data_completes_transfer",
+        "adding matched-action human data to Tele+Aug gives the best OOD transfer",
+        _transfer("ood", "pretrained", "tele", "aug", "h"),
+        _transfer("ood", "pretrained", "tele", "aug"),
+        MAIN,
+        _table5("ood", "pretrained", "tele", "aug", "h"),
+        _table5("ood", "pretrained", "tele", "aug"),
+    ),
     Finding(
         "one_shot_hardest",
         "one-shot is harder than held-out objects",
@@ -188,7 +238,8 @@ def _matches(row: dict, sel: dict) -> bool:
 
 def _comparable(a: dict, b: dict) -> bool:
     fa, fb = a["payload_flat"], b["payload_flat"]
-    keys = (set(fa) | set(fb)) - set(VARIED_FIELDS)
+    # Table V's rows differ in their data sources and start (the payload's "transfer" entry)
+    keys = {k for k in set(fa) | set(fb) if not k.startswith("transfer.")} - set(VARIED_FIELDS)
     return all(fa.get(k) == fb.get(k) for k in keys)
 
 

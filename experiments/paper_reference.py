@@ -6,6 +6,9 @@
 - Table III ("Input-modality ablation", held-out-object protocol): eight rows, means only.
 - Table IV ("Ablation of multi-task loss weighting strategies and loss functions", held-out-object
   protocol): four rows, means only.
+- Table V ("Human-to-robot transfer"): twelve rows (ID and OOD robot episodes x initialisation x
+  training data), means of six columns only (mass acc and F1, stiffness MAE and MAPE, friction
+  acc and F1); the columns Table V does not print are NaN.
 
 Units are the paper's: accuracies and macro-F1 as fractions, MAE and RMSE in N/mm, MAPE and
 Within-10/20 in percent, Pearson r unitless. Column keys are `vitacphys_jax.metrics.TABLE_COLUMNS`.
@@ -14,6 +17,7 @@ The "Ours" rows of Tables III and IV repeat Table II's held-out-object row.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 from data_pipeline.splits import OBJECT_CV
@@ -157,3 +161,43 @@ def reference_row(
     if head == "ce":
         return TABLE_IV["cross_entropy"]
     return TABLE_IV.get(weighting)
+
+
+TABLE_V_COLUMNS = (
+    "mass_acc", "mass_f1", "stiffness_mae", "stiffness_mape", "friction_acc", "friction_f1",
+)
+# Training-data sources of a Table V row, in the table's column order (Tele., Aug., H).
+TRANSFER_SOURCES = ("tele", "aug", "h")
+# (split, init, sources) -> the six printed values. Init "scratch" trains from a random start,
+# "pretrained" fine-tunes the in-distribution model pretrained on 80 % of the human episodes.
+_TABLE_V_VALUES = {
+    ("id", "scratch", ("tele",)): (0.998, 0.996, 0.217, 5.10, 1.000, 1.000),
+    ("id", "scratch", ("tele", "aug", "h")): (0.960, 0.966, 0.315, 6.78, 0.965, 0.973),
+    ("id", "pretrained", ("tele",)): (0.907, 0.912, 0.201, 4.66, 0.949, 0.960),
+    ("id", "pretrained", ("tele", "h")): (0.926, 0.927, 0.164, 3.66, 0.986, 0.989),
+    ("id", "pretrained", ("tele", "aug")): (0.922, 0.908, 0.171, 3.97, 0.950, 0.962),
+    ("id", "pretrained", ("tele", "aug", "h")): (0.910, 0.917, 0.203, 4.34, 0.962, 0.971),
+    ("ood", "scratch", ("tele",)): (0.445, 0.340, 1.268, 35.90, 0.587, 0.443),
+    ("ood", "scratch", ("tele", "aug", "h")): (0.412, 0.454, 1.596, 42.45, 0.687, 0.639),
+    ("ood", "pretrained", ("tele",)): (0.544, 0.511, 0.781, 20.29, 0.756, 0.722),
+    ("ood", "pretrained", ("tele", "h")): (0.609, 0.656, 0.850, 21.07, 0.654, 0.647),
+    ("ood", "pretrained", ("tele", "aug")): (0.639, 0.660, 0.837, 21.54, 0.693, 0.650),
+    ("ood", "pretrained", ("tele", "aug", "h")): (0.780, 0.752, 0.766, 19.01, 0.827, 0.822),
+}
+
+
+def _transfer_label(split: str, init: str, sources: tuple[str, ...]) -> str:
+    init_text = "scratch" if init == "scratch" else "fine-tuned"
+    data = "+".join({"tele": "Tele", "aug": "Aug", "h": "H"}[s] for s in sources)
+    return f"{split.upper()}, {init_text}, {data}"
+
+
+TABLE_V = {
+    key: PaperRow(
+        "Table V",
+        _transfer_label(*key),
+        {c: float(dict(zip(TABLE_V_COLUMNS, values)).get(c, math.nan)) for c in TABLE_COLUMNS},
+        {c: None for c in TABLE_COLUMNS},
+    )
+    for key, values in _TABLE_V_VALUES.items()
+}

@@ -31,7 +31,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from data_pipeline.dataset_format import DatasetError
-from experiments import cross_validation, plots
+from data_pipeline.splits import TRANSFER
+from experiments import cross_validation, plots, transfer
 from experiments.cli import INCOMPLETE_EXIT_CODE, Options, ScriptSpec, base_configs, parse_options
 from experiments.data_prep import DataIdentity, PreparedData, prepare_data
 from experiments.default_data import enable_compilation_cache
@@ -90,7 +91,13 @@ class RowPlan:
     folder: Path
 
 
+def _paper_dict(ref) -> dict | None:
+    return None if ref is None else {"table": ref.table, "label": ref.label, "mean": ref.mean, "std": ref.std}
+
+
 def _paper_for(variant: Variant, model: ModelConfig, train: TrainConfig) -> dict | None:
+    if variant.protocol == TRANSFER:  # Table V's rows change the data and the start, not the model
+        return _paper_dict(variant.paper)
     ref = reference_row(variant.protocol, model.ablation, model.head, train.task_weighting)
     if ref is not None and train.task_weighting == "manual" and set(train.manual_weights) != {1.0}:
         ref = None  # the paper's manual row uses equal weights
@@ -150,6 +157,14 @@ def plan_rows(
             # the encoder's content, not its name or folder (data_prep.describe_text_source)
             "text": {k: x for k, x in data.text_source.items() if k != "encoder"},
         }
+        if v.protocol == TRANSFER:
+            payload["transfer"] = {
+                "sources": list(v.sources),
+                "init": v.init,
+                "pretrained": transfer.pretrained_identity(options.pretrained)
+                if v.init == "pretrained"
+                else None,
+            }
         plans.append(
             RowPlan(
                 v,
@@ -209,12 +224,22 @@ def run_row(
         # Same fingerprint, same training; the names and the paper's reference row are the
         # current table's (a finished row may be shared, e.g. Table IV's "ours" and Table II's
         # held-out row).
-        return {**done, "key": p.variant.key, "label": p.variant.label, "paper": p.paper}
+        done = {**done, "key": p.variant.key, "label": p.variant.label, "paper": p.paper}
+        return transfer.id_row(done, p.variant) if p.variant.protocol == TRANSFER else done
     # Under the object-level CV, one model per seed and fold on the seed axis: the training loop's
     # seeds are then the models (experiments.cross_validation).
     split_seeds, folds = seeds, p.payload.get("cv_folds")
     seeds = cross_validation.model_seeds(split_seeds, folds)
-    splits = cross_validation.row_splits(data.loaded, p.variant.protocol, seeds, options.ood, folds)
+    init_variables, extra_tests = None, {}
+    if p.variant.protocol == TRANSFER:
+        splits = transfer.row_splits(data.loaded, p.variant.sources, seeds)
+        extra_tests["ood"] = [transfer.ood_split(data.loaded, s) for s in splits]
+        if p.variant.init == "pretrained":
+            init_variables = transfer.pretrained_variables(options.pretrained, seeds, p.model)
+    else:
+        splits = cross_validation.row_splits(
+            data.loaded, p.variant.protocol, seeds, options.ood, folds
+        )
     plan = plan_epochs(data.host, [s.train for s in splits], p.train, options.scan_steps)
     val_cap = options.val_windows_per_episode
     if val_cap is None:
@@ -246,6 +271,7 @@ def run_row(
             seed_loop=options.seed_loop,
             label=f"train {p.variant.key}",
             log=log,
+            init_variables=init_variables,
         )
     train_s = time.monotonic() - t0
     timer.seconds["train: init"] = timer.seconds.get("train: init", 0.0) + result.seconds["init"]
@@ -288,6 +314,29 @@ def run_row(
         row = row_result(p, seeds, rows, train_s, test_s)
         if folds:  # each seed's metrics from the pooled test windows of its folds
             row = cross_validation.pooled_row(row, split_seeds, folds, preds, stacked, data.host)
+    for name, test_splits in extra_tests.items():  # Table V's OOD episodes, same models
+        with timer(f"test evaluation ({name})"):
+            x_rows, x_preds, x_stacked = evaluate(
+                eval_fn,
+                result.states,
+                dataset,
+                data.host,
+                [s.test for s in test_splits],
+                options.eval_batch_size,
+                progress=controls.progress,
+                desc=f"test {p.variant.key} ({name})",
+            )
+        with timer("outputs"):
+            write_seed_outputs(
+                p.folder / name, p.variant, seeds, test_splits, x_rows, x_preds, x_stacked,
+                result.history, data, plan.steps_per_epoch, result.selected_epochs,
+            )
+            extra = row_result(p, seeds, x_rows, 0.0, time.monotonic() - t0)
+            row.setdefault("additional_rows", []).append(
+                transfer.ood_row(extra, p.variant, name)
+            )
+    row = transfer.id_row(row, p.variant) if p.variant.protocol == TRANSFER else row
+    with timer("outputs"):
         write_json(p.folder / "row_result.json", row)
     return row
 
@@ -309,11 +358,11 @@ def run_script(
     timer = PhaseTimer()
     deadline = None if options.time_budget_s is None else timer.start + options.time_budget_s
     controls = Controls(
-        deadline,
-        options.stop_after_epoch,
-        options.stop_after_steps,
-        options.progress,
-        options.checkpoint_interval_s,
+        deadline=deadline,
+        stop_after_epoch=options.stop_after_epoch,
+        stop_after_steps=options.stop_after_steps,
+        checkpoint_interval_s=options.checkpoint_interval_s,
+        progress=options.progress,
     )
     if options.compile_cache:
         enable_compilation_cache()
@@ -380,7 +429,10 @@ def run_script(
     rows_done: list[dict] = []
     try:
         for p in plans:
-            rows_done.append(run_row(p, data, dataset, seeds, options, controls, timer))
+            row = run_row(p, data, dataset, seeds, options, controls, timer)
+            # a Table V training is tested twice (ID, OOD): one table row each
+            extra = row.pop("additional_rows", [])
+            rows_done += [row, *extra]
     except RunIncomplete as stop:
         results = results_summary(spec, options, data, rows_done, timer, False, device, str(stop))
         write_json(out / "results.json", results)

@@ -1,33 +1,33 @@
-"""The training loop of S seeds at once: data order, chunks of scanned steps, checkpoints, resume.
+"""The predictor's training of S seeds at once, wired to the library's loop.
 
-- Each seed has its own split, initialisation (`jax.random.key(seed)`) and data order: epoch e of
-  seed s samples its windows with `np.random.default_rng([DATA_ORDER_TAG, s, e])`, so a resumed
-  run replays exactly the order an uninterrupted one would have used (and the train step's keys
-  are fold_in(key, step), see vitacphys_jax.train).
-- All seeds take the same number of steps per epoch: the largest seed's number of full batches,
-  whatever K is; they run in chunks of K scanned steps (one device call each, the window gather
-  fused in; K is the largest divisor of the epoch's steps up to the requested one). A seed with
-  fewer windows repeats the start of its shuffled epoch to fill its batches.
-- A chunk's losses are read and checked while the next chunk runs (reading them waits for the
-  device, and the host issuing the next call meanwhile keeps the device busy); NonFiniteLossError
-  names step, seed and task, and the last good checkpoint stays on disk.
-- After each epoch: validation (if the split has any), and an orbax checkpoint, written in the
-  background while the next epoch trains (every exit from `train_seeds` waits for it). A time
-  budget stops the run cleanly between chunks, with a checkpoint, so that `--resume` continues
-  mid-epoch; the result equals an uninterrupted run.
-- Validation gives the curves and, with `TrainConfig.model_selection = "val_loss"`, the reported
-  state: per seed, the one after the epoch of lowest validation loss
-  (`vitacphys_jax.model_selection`), kept on the device and checkpointed beside the others
-  (`checkpoints/best`), so that a resumed run selects as an uninterrupted one. With "last" the
-  reported state is the one after the last epoch (the paper gives no model-selection rule).
+`vitacphys_jax.training_loop` runs the epochs (chunks of scanned steps, checkpoints, resume, time
+budget, non-finite stop, history, model selection); this module supplies what is the
+predictor's:
+
+- the states: each seed has its own split, initialisation (`jax.random.key(seed)`) and
+  stiffness normaliser (fitted on its training objects);
+- the batch source: epoch e of seed s samples its windows with
+  `np.random.default_rng([DATA_ORDER_TAG, s, e])` (so a resumed run replays the order an
+  uninterrupted one would have used; the train step's keys are fold_in(key, step), see
+  vitacphys_jax.train). All seeds take the same number of steps per epoch: the largest seed's
+  number of full batches, whatever K is; they run in chunks of K scanned steps (one device call
+  each, the window gather fused in; K is the largest divisor of the epoch's steps up to the
+  requested one). A seed with fewer windows repeats the start of its shuffled epoch to fill its
+  batches;
+- the step: `vitacphys_jax.train.make_train_step` with the window gather;
+- the validation after each epoch (if the split has any), which gives the curves and, with
+  `TrainConfig.model_selection = "val_loss"`, the reported state: per seed, the parameters and
+  batch statistics after the epoch of lowest validation loss (`vitacphys_jax.model_selection`),
+  checkpointed beside the others (`checkpoints/best`). With "last" the reported state is the one
+  after the last epoch (the paper gives no model-selection rule);
+- a progress bar and the log line of a resumed run.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import jax
@@ -38,7 +38,7 @@ from tqdm import tqdm
 from data_pipeline.splits import Split
 from experiments.data_prep import HostTables
 from experiments.evaluation import evaluate
-from vitacphys_jax import checkpoint, model_selection, train, windows
+from vitacphys_jax import model_selection, train, training_loop, windows
 from vitacphys_jax.config import ModelConfig, TrainConfig
 from vitacphys_jax.losses import TASKS
 from vitacphys_jax.normalization import fit_stiffness_normalizer, stack_normalizers
@@ -46,14 +46,8 @@ from vitacphys_jax.sharding import put_replicated, seed_mesh
 
 DATA_ORDER_TAG = 271828  # keeps the data-order random stream apart from the split's
 LOGGED = ("loss",) + tuple(f"loss/{t}" for t in TASKS) + tuple(f"weight/{t}" for t in TASKS)
-
-
-class RunIncomplete(Exception):
-    """Training stopped before its last epoch (time budget or a requested stop), checkpoint saved."""
-
-    def __init__(self, message: str, epoch: int, step: int):
-        super().__init__(message)
-        self.epoch, self.step = epoch, step
+# Raised by train_seeds when stopped early; the runner catches it from here.
+RunIncomplete = training_loop.RunIncomplete
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,17 +64,11 @@ class TrainPlan:
 
 
 @dataclasses.dataclass(frozen=True)
-class Controls:
-    """When to stop early: a monotonic-clock deadline, or after an epoch / a step (for tests)."""
+class Controls(training_loop.Controls):
+    """The loop's stops (a monotonic-clock deadline, after an epoch / a step, the checkpoint
+    interval; `vitacphys_jax.training_loop.Controls`) and whether to show a progress bar."""
 
-    deadline: float | None = None
-    stop_after_epoch: int | None = None
-    stop_after_steps: int | None = None
     progress: bool = True
-    # Seconds between end-of-epoch checkpoints (None: after every epoch). Checkpoints are also
-    # written after the last epoch and wherever a run stops early, so resuming loses nothing
-    # but the replay of the epochs since the last one (the same steps, the same numbers).
-    checkpoint_interval_s: float | None = None
 
 
 def _windows_of(host: HostTables, episodes: np.ndarray, per_episode: int | None) -> int:
@@ -103,8 +91,8 @@ def plan_epochs(
     if min(counts) == 0:
         raise ValueError("a seed's split has no training windows")
     steps = max(1, max(counts) // train_cfg.batch_size)
-    k = max(d for d in range(1, min(scan_steps, steps) + 1) if steps % d == 0)
-    return TrainPlan(chunk_steps=k, chunks_per_epoch=steps // k, windows_per_seed=counts)
+    k, chunks = training_loop.plan_chunks(steps, scan_steps)
+    return TrainPlan(chunk_steps=k, chunks_per_epoch=chunks, windows_per_seed=counts)
 
 
 def epoch_order(
@@ -133,6 +121,31 @@ def seed_normalizers(host: HostTables, splits: Sequence[Split]):
     return stack_normalizers(
         [fit_stiffness_normalizer(host.stiffness[s.train], host.object_id[s.train]) for s in splits]
     )
+
+
+def _start_from(states: train.TrainState, variables: Sequence[Mapping], num_seeds: int):
+    """`states` with each seed's parameters, batch statistics and normaliser from `variables`.
+
+    Adam's moments and step count start at zero whatever the parameters, so the freshly
+    initialised optimiser state is that of training from these parameters."""
+    if len(variables) != num_seeds:
+        raise ValueError(f"init_variables: {len(variables)} entries for {num_seeds} seeds")
+    stacked = {
+        k: jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x, jnp.float32) for x in xs]),
+                        *[v[k] for v in variables])
+        for k in ("params", "batch_stats")
+    }
+    for k in ("params", "batch_stats"):
+        want = jax.tree.map(lambda x: (x.shape, x.dtype), getattr(states, k))
+        got = jax.tree.map(lambda x: (x.shape, x.dtype), stacked[k])
+        if jax.tree.structure(want) != jax.tree.structure(got) or want != got:
+            raise ValueError(f"init_variables: their {k} do not fit this model's (another config?)")
+    normalizer = stack_normalizers([v["normalizer"] for v in variables])
+    placed = jax.device_put(
+        (stacked["params"], stacked["batch_stats"], normalizer),
+        jax.tree.map(lambda x: x.sharding, (states.params, states.batch_stats, states.normalizer)),
+    )
+    return states.replace(params=placed[0], batch_stats=placed[1], normalizer=placed[2])
 
 
 def place_dataset(dataset: windows.WindowDataset, num_seeds: int) -> windows.WindowDataset:
@@ -201,8 +214,14 @@ def train_seeds(
     seed_loop: str = "auto",
     label: str = "train",
     log: Callable[[str], None] = print,
+    init_variables: Sequence[Mapping] | None = None,
 ) -> TrainResult:
     """Train (or resume training) all seeds for train_cfg.epochs; see the module docstring.
+
+    init_variables: per seed, {"params", "batch_stats", "normalizer"} to start from instead of
+    the seed's random initialisation (fine-tuning, e.g. `vitacphys_jax.inference.load_predictor`'s
+    variables); the optimiser and task-weighting states start fresh, and the stiffness
+    normaliser stays the one the parameters were trained with.
 
     val_cap: validation windows per episode (None: all; 0: no validation). seed_loop: see
     `vitacphys_jax.train.make_train_step`.
@@ -210,7 +229,8 @@ def train_seeds(
     """
     num_seeds, k = len(seeds), plan.chunk_steps
     selecting = train_cfg.model_selection == "val_loss"
-    if selecting and (val_cap == 0 or not all(s.val.size for s in splits)):
+    validating = val_cap != 0 and all(s.val.size for s in splits)
+    if selecting and not validating:
         raise ValueError(
             "model_selection='val_loss' needs validation windows: every seed's split must have "
             "validation objects and --val-windows-per-episode must not be 0"
@@ -228,34 +248,9 @@ def train_seeds(
         spe,
         init_device=train.preferred_init_device(),
     )
-    manager = checkpoint.checkpoint_manager(checkpoint_dir, max_to_keep=2, async_save=True)
-    best_manager = (
-        checkpoint.checkpoint_manager(checkpoint_dir / "best", max_to_keep=1, async_save=True)
-        if selecting
-        else None
-    )
-    # Per seed: the lowest validation loss so far, its epoch (1-based; 0 = none yet) and state.
-    best_loss, best_epoch, best = np.full(num_seeds, np.inf), np.zeros(num_seeds, int), None
-    history: list[dict] = []
-    epoch, chunk, sums, resumed_from = 0, 0, {}, None
-    if resume and checkpoint.latest_epoch(manager) is not None:
-        states, step, meta = checkpoint.restore_checkpoint(manager, states)
-        if meta.get("fingerprint") != fingerprint:
-            raise ValueError(
-                f"{checkpoint_dir}: the checkpoint was written by a different "
-                "configuration; start afresh with --overwrite"
-            )
-        epoch, chunk, history = int(meta["epoch"]), int(meta["chunk"]), list(meta["history"])
-        sums = {n: np.asarray(v) for n, v in meta.get("sums", {}).items()}
-        resumed_from = step
-        if selecting and checkpoint.latest_epoch(best_manager) is not None:
-            best, _, best_meta = checkpoint.restore_checkpoint(best_manager, _selected_part(states))
-            best_loss = np.asarray(best_meta["loss"], float)
-            best_epoch = np.asarray(best_meta["epoch"], int)
-        log(
-            f"resumed from step {step} (epoch {epoch + 1}, chunk {chunk} of {plan.chunks_per_epoch})"
-        )
-    seconds = {"init": time.monotonic() - t_init, "first chunk": 0.0}
+    if init_variables is not None:
+        states = _start_from(states, init_variables, num_seeds)
+    init_seconds = time.monotonic() - t_init
     step_fn = train.make_train_step(
         model_cfg,
         train_cfg,
@@ -266,169 +261,106 @@ def train_seeds(
         seed_loop=seed_loop,
     )
     eval_fn = evaluation_step(model_cfg, num_seeds, seed_loop)
-    total_steps = train_cfg.epochs * plan.steps_per_epoch
-    done = epoch * plan.steps_per_epoch + chunk * k
+    batch_shape = (num_seeds, plan.chunks_per_epoch, k, train_cfg.batch_size)
 
-    def save(block: bool) -> None:
-        # a copy: an async save may serialise the metadata after the next epoch appended to history
-        meta = copy.deepcopy(
-            {
-                "epoch": epoch,
-                "chunk": chunk,
-                "history": history,
-                "fingerprint": fingerprint,
-                "sums": {n: v.tolist() for n, v in sums.items()},
-            }
-        )
-        checkpoint.save_checkpoint(
-            manager, epoch * plan.steps_per_epoch + chunk * k, states, meta, block=block
-        )
-        if selecting and best is not None:  # the selected states so far, as of this checkpoint
-            meta = {"loss": best_loss.tolist(), "epoch": best_epoch.tolist()}
-            number = epoch * plan.steps_per_epoch + chunk * k
-            checkpoint.save_checkpoint(best_manager, number, best, meta, block=block)
+    def chunks(epoch: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per chunk, int32 episode and t of the seeds' windows, (S, K, B) ((S, B) for K = 1)."""
+        orders = [
+            epoch_order(
+                s,
+                epoch,
+                host,
+                split.train,
+                train_cfg.windows_per_episode,
+                plan.steps_per_epoch * train_cfg.batch_size,
+            )
+            for s, split in zip(seeds, splits)
+        ]
+        episode_SCKB = np.stack([o[0] for o in orders]).reshape(batch_shape)
+        t_SCKB = np.stack([o[1] for o in orders]).reshape(batch_shape)
+        if k == 1:
+            return [(episode_SCKB[:, c, 0], t_SCKB[:, c, 0]) for c in range(plan.chunks_per_epoch)]
+        return [(episode_SCKB[:, c], t_SCKB[:, c]) for c in range(plan.chunks_per_epoch)]
 
-    def collect(metrics_dev: dict | None, epoch: int) -> None:
-        """Read one chunk's metrics (waits for that chunk), check them and add them up."""
-        if metrics_dev is None:
-            return
-        metrics = {n: np.asarray(v).reshape(num_seeds, k) for n, v in metrics_dev.items()}
-        train.check_finite(metrics)
-        for n in LOGGED:
-            if n in metrics:
-                sums[n] = sums.get(n, np.zeros(num_seeds)) + metrics[n].sum(axis=1)
+    def step(states, inputs):
+        return step_fn(states, dataset, *inputs)
+
+    def on_epoch_end(states, epoch: int) -> training_loop.EpochEnd:
+        if not validating:
+            return training_loop.EpochEnd({"val": None})
+        rows, preds, stacked = evaluate(
+            eval_fn, states, dataset, host, [s.val for s in splits], eval_batch, cap=val_cap
+        )
+        losses = seed_validation_losses(preds, stacked, host, normalizers)
+        for row, loss in zip(rows, losses):
+            if row is not None:
+                row["loss"] = loss
+        return training_loop.EpochEnd({"val": rows}, np.asarray(losses))
+
+    bar = None
+
+    def on_start(position: training_loop.Position, resumed: bool) -> None:
+        nonlocal bar
+        if resumed:
+            log(
+                f"resumed from step {position.step} (epoch {position.epoch + 1}, chunk "
+                f"{position.chunk} of {plan.chunks_per_epoch})"
+            )
+        bar = tqdm(
+            total=train_cfg.epochs * plan.steps_per_epoch,
+            initial=position.step,
+            desc=label,
+            unit="step",
+            disable=not controls.progress,
+            dynamic_ncols=True,
+        )
+
+    def on_chunk(position: training_loop.Position, metrics: dict) -> None:
         bar.update(k)
         bar.set_postfix(
-            epoch=f"{epoch + 1}/{train_cfg.epochs}",
+            epoch=f"{position.epoch + 1}/{train_cfg.epochs}",
             **{t[:5]: f"{metrics[f'loss/{t}'].mean():.3f}" for t in TASKS},
         )
 
-    estimate, val_seconds, chunks_now = 0.0, 0.0, 0  # estimate: seconds per chunk
-    last_save = time.monotonic()
-    bar = tqdm(
-        total=total_steps,
-        initial=done,
-        desc=label,
-        unit="step",
-        disable=not controls.progress,
-        dynamic_ncols=True,
+    config = training_loop.LoopConfig(
+        epochs=train_cfg.epochs,
+        chunks_per_epoch=plan.chunks_per_epoch,
+        chunk_steps=k,
+        num_seeds=num_seeds,
+        logged=LOGGED,
+        loss_names=train.LOSS_NAMES,
     )
     try:
-        while epoch < train_cfg.epochs:
-            epoch_start = time.monotonic()
-            orders = [
-                epoch_order(
-                    s,
-                    epoch,
-                    host,
-                    split.train,
-                    train_cfg.windows_per_episode,
-                    plan.steps_per_epoch * train_cfg.batch_size,
-                )
-                for s, split in zip(seeds, splits)
-            ]
-            shape = (num_seeds, plan.chunks_per_epoch, k, train_cfg.batch_size)
-            episode_SCKB = np.stack([o[0] for o in orders]).reshape(shape)
-            t_SCKB = np.stack([o[1] for o in orders]).reshape(shape)
-            pending = None  # the metrics of the chunk in flight, on the device
-            while chunk < plan.chunks_per_epoch:
-                t0 = time.monotonic()
-                ep, tt = episode_SCKB[:, chunk], t_SCKB[:, chunk]
-                if k == 1:
-                    ep, tt = ep[:, 0], tt[:, 0]
-                states, metrics = step_fn(states, dataset, ep, tt)
-                collect(pending, epoch)
-                pending = metrics
-                chunk += 1
-                chunks_now += 1
-                chunk_seconds = time.monotonic() - t0
-                if chunks_now == 1:
-                    seconds["first chunk"] = chunk_seconds
-                # The first call of an invocation compiles: its time says nothing of the next.
-                estimate = chunk_seconds if chunks_now > 1 else 0.0
-                step_now = epoch * plan.steps_per_epoch + chunk * k
-                stop = None
-                if controls.stop_after_steps is not None and step_now >= controls.stop_after_steps:
-                    stop = f"stopped after step {step_now} as requested"
-                elif (
-                    chunk < plan.chunks_per_epoch
-                    and controls.deadline is not None
-                    # going on waits for the chunk in flight, and stopping then for one more
-                    and time.monotonic() + 2.5 * estimate + val_seconds > controls.deadline
-                ):
-                    stop = "stopped: the time budget is nearly spent"
-                if stop and chunk < plan.chunks_per_epoch:
-                    collect(pending, epoch)
-                    save(block=True)
-                    raise RunIncomplete(stop, epoch, step_now)
-            collect(pending, epoch)
-            train_means = {n: (v / plan.steps_per_epoch).tolist() for n, v in sums.items()}
-            record = {"epoch": epoch + 1, "train": train_means, "val": None}
-            if val_cap != 0 and all(s.val.size for s in splits):
-                t0 = time.monotonic()
-                rows, preds, stacked = evaluate(
-                    eval_fn, states, dataset, host, [s.val for s in splits], eval_batch, cap=val_cap
-                )
-                losses = seed_validation_losses(preds, stacked, host, normalizers)
-                for row, loss in zip(rows, losses):
-                    if row is not None:
-                        row["loss"] = loss
-                record["val"] = rows
-                if selecting:
-                    improved = np.asarray(losses) < best_loss
-                    current = _selected_part(states)
-                    # A copy, not the buffers themselves: the next step donates the state.
-                    best = (
-                        jax.tree.map(jnp.copy, current)
-                        if best is None
-                        else model_selection.keep_best(best, current, improved)
-                    )
-                    best_loss = np.where(improved, losses, best_loss)
-                    best_epoch = np.where(improved, epoch + 1, best_epoch)
-                    record["selected"] = improved.tolist()
-                val_seconds = time.monotonic() - t0
-            record["seconds"] = time.monotonic() - epoch_start
-            history.append(record)
-            epoch, chunk, sums = epoch + 1, 0, {}
-            step_now = epoch * plan.steps_per_epoch
-            stop = None
-            if epoch < train_cfg.epochs:
-                if controls.stop_after_epoch is not None and epoch >= controls.stop_after_epoch:
-                    stop = f"stopped after epoch {epoch} as requested"
-                elif controls.stop_after_steps is not None and step_now >= controls.stop_after_steps:
-                    stop = f"stopped after step {step_now} as requested"
-                elif (
-                    controls.deadline is not None
-                    and chunks_now
-                    and time.monotonic() + 1.5 * estimate + val_seconds > controls.deadline
-                ):
-                    stop = "stopped: the time budget is nearly spent"
-            # A checkpoint after the last epoch, before any stop, and otherwise once the interval
-            # has passed: a paper-preset state is about 2 GB, and writing one after every short
-            # epoch made the writes, not the steps, set the pace.
-            interval = controls.checkpoint_interval_s
-            due = interval is None or time.monotonic() - last_save >= interval
-            if stop or epoch == train_cfg.epochs or due:
-                save(block=False)
-                last_save = time.monotonic()
-            if stop:
-                raise RunIncomplete(stop, epoch, step_now)
-    except train.NonFiniteLossError as error:
-        last = checkpoint.latest_epoch(manager)
-        where = f"step {last}" if last is not None else "none yet"
-        raise train.NonFiniteLossError(
-            f"{error} (last good checkpoint: {where}, in {checkpoint_dir})"
-        ) from error
+        result = training_loop.run(
+            states,
+            step,
+            chunks,
+            config=config,
+            checkpoint_dir=checkpoint_dir,
+            fingerprint=fingerprint,
+            resume=resume,
+            controls=controls,
+            hooks=training_loop.Hooks(on_start, on_chunk, on_epoch_end),
+            select=_selected_part if selecting else None,
+            # looked up here, not in the library, so a test's fake clock of this module applies
+            clock=time.monotonic,
+        )
+    except training_loop.CheckpointMismatch as error:
+        raise ValueError(f"{error}; start afresh with --overwrite") from error
     finally:
-        bar.close()
-        for m in (manager, best_manager):
-            if m is not None:
-                m.wait_until_finished()
-                m.close()
-    if not selecting:
-        return TrainResult(states, history, resumed_from, seconds)
-    reported = states.replace(params=best["params"], batch_stats=best["batch_stats"])
-    return TrainResult(reported, history, resumed_from, seconds, best_epoch.tolist())
+        if bar is not None:
+            bar.close()
+    seconds = {
+        "init": init_seconds + result.seconds["restore"],
+        "first chunk": result.seconds["first chunk"],
+    }
+    states = result.state
+    if selecting:
+        best = result.selected
+        states = states.replace(params=best["params"], batch_stats=best["batch_stats"])
+    return TrainResult(
+        states, result.history, result.resumed_from_step, seconds, result.selected_epochs
+    )
 
 
 def evaluation_step(model_cfg: ModelConfig, num_seeds: int, seed_loop: str = "auto"):

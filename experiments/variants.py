@@ -11,7 +11,14 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from experiments.paper_reference import TABLE_II, TABLE_III, TABLE_IV, PaperRow, reference_row
+from experiments.paper_reference import (
+    TABLE_II,
+    TABLE_III,
+    TABLE_IV,
+    TABLE_V,
+    PaperRow,
+    reference_row,
+)
 from vitacphys_jax.config import ABLATIONS
 
 PROTOCOL_LABELS = {
@@ -31,6 +38,11 @@ class Variant:
     model: tuple[tuple[str, Any], ...] = ()
     train: tuple[tuple[str, Any], ...] = ()
     paper: PaperRow | None = None
+    # The transfer protocol (Table V): training sources ("tele", "aug", "h") and initialisation
+    # ("scratch" or "pretrained"); the OOD evaluation's paper row.
+    sources: tuple[str, ...] = ()
+    init: str = "scratch"
+    paper_ood: PaperRow | None = None
 
     def model_changes(self) -> dict[str, Any]:
         return dict(self.model)
@@ -175,4 +187,35 @@ LADDER_ROWS = (
         model=(("ablation", "none"),),
         paper=TABLE_II["held_out_object"],
     ),
+)
+
+
+def _transfer_row(init: str, sources: tuple[str, ...]) -> Variant:
+    names = {"tele": "Tele", "aug": "Aug", "h": "H"}
+    key = ("ft" if init == "pretrained" else "scratch") + "-" + "-".join(sources)
+    label = ("Fine-tuned" if init == "pretrained" else "From scratch") + ", " + "+".join(
+        names[s] for s in sources
+    )
+    return Variant(
+        key,
+        label,
+        "transfer",
+        sources=sources,
+        init=init,
+        paper=TABLE_V[("id", init, sources)],
+        paper_ood=TABLE_V[("ood", init, sources)],
+    )
+
+
+# Table V's six trainings in the paper's order; each is tested on the ID and the OOD episodes.
+TABLE5_ROWS = tuple(
+    _transfer_row(init, sources)
+    for init, sources in (
+        ("scratch", ("tele",)),
+        ("scratch", ("tele", "aug", "h")),
+        ("pretrained", ("tele",)),
+        ("pretrained", ("tele", "h")),
+        ("pretrained", ("tele", "aug")),
+        ("pretrained", ("tele", "aug", "h")),
+    )
 )

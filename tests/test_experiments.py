@@ -25,9 +25,9 @@ from cli_helpers import read, run, tiny_synthetic_dataset
 from scipy import stats
 from sklearn import metrics as skm
 
-from data_pipeline.dataset_format import list_episode_ids, read_objects_table
+from data_pipeline.dataset_format import list_episode_ids, read_objects_table, write_manifest
 from data_pipeline.splits import make_split
-from data_pipeline.synthetic import PRESETS, write_synthetic_dataset
+from data_pipeline.synthetic import PRESETS, SyntheticConfig, write_synthetic_dataset
 from data_pipeline.validate import validate_dataset
 from experiments import (
     ablation_losses,
@@ -39,6 +39,7 @@ from experiments import (
     one_shot,
     results_md,
     table2,
+    table5,
     tables,
 )
 from experiments import training as training_module
@@ -47,9 +48,12 @@ from experiments.data_prep import DataIdentity, describe_text_source, prepare_da
 from experiments.run_record import PhaseTimer
 from experiments.runner import plan_rows
 from experiments.training import Controls, RunIncomplete, plan_epochs, train_seeds
-from vitacphys_jax import checkpoint
+from vitacphys_jax import checkpoint, windows
+from vitacphys_jax.batch_spec import batch_spec
 from vitacphys_jax.config import model_preset, train_preset
-from vitacphys_jax.metrics import TABLE_COLUMNS
+from vitacphys_jax.inference import load_predictor
+from vitacphys_jax.metrics import TABLE_COLUMNS, table_row
+from vitacphys_jax.predictor import ViTacPhys
 from vitacphys_jax.train import NonFiniteLossError
 
 
@@ -727,3 +731,129 @@ def test_text_source_follows_the_encoders_content_not_its_folder(tmp_path):
 
     assert row_fingerprint(default) == row_fingerprint(via_copy)
     assert row_fingerprint(default) != row_fingerprint(changed)
+
+
+# Table V (human-to-robot transfer): fine-tuned from table2's in-distribution row, which has the
+# objects and labels of the transfer dataset (the synthetic writer draws them before episodes).
+
+# Per object: vertical trials 0-3 are teleoperation (trial 0 flagged as a failure), shaking trial
+# 1 a robot-style demonstration, and shaking trials 0, 2, 3 stay human (matched-action) ones.
+TRANSFER_ROLES = {("vertical", k): "robot" for k in range(4)} | {("shaking", 1): "human-robot-style"}
+
+
+@pytest.fixture(scope="module")
+def table5_run(table2_run, dataset, tmp_path_factory):
+    transfer = tmp_path_factory.mktemp("data") / "transfer"
+    write_synthetic_dataset(transfer, SyntheticConfig(trials_per_protocol=4))
+    assert read_objects_table(transfer) == read_objects_table(dataset)
+    for eid in list_episode_ids(transfer):
+        with h5py.File(transfer / "episodes" / f"{eid}.hdf5", "r+") as f:
+            role = TRANSFER_ROLES.get((f.attrs["protocol"], int(f.attrs["trial"])))
+            if role is None:
+                continue
+            f.attrs["embodiment"] = role
+            if role == "robot":
+                failed = int(f.attrs["trial"]) == 0
+                f.attrs["outcome"] = "failure" if failed else "clean"
+                f.attrs["dropped"] = failed
+    write_manifest(transfer)
+    assert validate_dataset(transfer, processes=0) == []
+    out = tmp_path_factory.mktemp("runs") / "table5"
+    # One training (fine-tuned from table2's seed 0) keeps the test short; from-scratch rows are
+    # the usual training path.
+    argv = common(
+        transfer, out, "--pretrained", str(table2_run["out"]), "--rows", "ft-tele-aug-h",
+        "--seeds", "1", "--set", "train.model_selection=val_loss",
+    )
+    with jax.numpy_rank_promotion("raise"):
+        code, stdout, err = run(table5.main, argv)
+    assert code == 0, err[-3000:]
+    return {"out": out, "stdout": stdout, "data": transfer}
+
+
+def test_table5_tests_each_training_on_id_and_ood_episodes(table5_run):
+    out = table5_run["out"]
+    results = read(out / "results.json")
+    assert [r["key"] for r in results["rows"]] == ["ft-tele-aug-h", "ft-tele-aug-h-ood"]
+    assert [r["paper"]["mean"]["mass_acc"] for r in results["rows"]] == [0.910, 0.780]
+    assert [r["split"] for r in results["rows"]] == ["id", "ood"]
+    for row in results["rows"]:
+        assert row["n_seeds"] == 1 and np.isfinite(row["mean"]["mass_acc"])
+    objects = {r["object_id"]: r for r in read_objects_table(table5_run["data"])}
+    m = read(out / "ft-tele-aug-h" / "metrics_seed0.json")
+    ood = read(out / "ft-tele-aug-h" / "ood" / "metrics_seed0.json")
+    assert not any(objects[o]["ood_pair"] for o in m["split"]["test_objects"])
+    assert all(objects[o]["ood_pair"] for o in ood["split"]["test_objects"])
+    n_id = sum(not r["ood_pair"] for r in objects.values())
+    # per ID object 3 clean teleoperation episodes (the failure is in no subset): 1 test, 1 val,
+    # 1 train; its 3 H and 1 Aug episodes train too
+    assert (m["split"]["test"]["episodes"], m["split"]["val"]["episodes"]) == (n_id, n_id)
+    assert m["split"]["train"]["episodes"] == 5 * n_id
+    assert ood["split"]["test"]["episodes"] == 3 * (len(objects) - n_id)
+    config = read(out / "config.json")
+    payload = config["rows"]["ft-tele-aug-h"]["payload"]["transfer"]
+    assert payload["init"] == "pretrained" and payload["sources"] == ["tele", "aug", "h"]
+    assert payload["pretrained"]["row"] == "in_distribution"
+    assert "OOD, Fine-tuned, Tele+Aug+H" in table5_run["stdout"]
+
+
+def test_fine_tuning_needs_a_run_with_an_in_distribution_row(table5_run, held, tmp_path):
+    for pretrained, message in ((tmp_path, "not a run folder"), (held["out"], "without an 'in_distribution' row")):
+        argv = common(table5_run["data"], tmp_path / "t5", "--pretrained", str(pretrained))
+        code, _, err = run(table5.main, argv)
+        assert code == 2 and message in err
+
+
+def _stored_and_loaded(run_dir, row, seed, data):
+    predict, variables, _, info = load_predictor(run_dir, seed, row=row)
+    folder = run_dir / row if row else run_dir
+    stored = np.load(folder / f"predictions_seed{seed}.npz")
+    index_of = {e: i for i, e in enumerate(data.loaded.episodes.episode_id)}
+    episode_M = np.array([index_of[e] for e in stored["episode_id"]], np.int32)
+    batch = windows.gather(data.loaded.windows, episode_M, stored["t"])
+    return stored, episode_M, jax.device_get(jax.jit(predict)(variables, batch)), info
+
+
+@pytest.mark.parametrize("which", ["held", "table5"])
+def test_loaded_predictor_reproduces_the_runs_test_predictions_and_metrics(which, held, table5_run, dataset):
+    # held reports its last epoch; the table5 row (fine-tuned) its epoch of lowest validation loss
+    run_dir, row, data_dir = {
+        "held": (held["out"], None, dataset),
+        "table5": (table5_run["out"], "ft-tele-aug-h", table5_run["data"]),
+    }[which]
+    data = prepare_data(data_dir, PhaseTimer(), flow_processes=0, progress=False, log=lambda m: None)
+    for seed in (0, 1) if which == "held" else (0,):
+        stored, episode_M, predictions, info = _stored_and_loaded(run_dir, row, seed, data)
+        metrics = read((run_dir / row if row else run_dir) / f"metrics_seed{seed}.json")
+        assert info["seed"] == seed
+        if which == "table5":
+            assert info["checkpoint"].endswith("best") and info["epoch"] == metrics["selected_epoch"]
+        for task in ("mass", "friction"):
+            np.testing.assert_array_equal(predictions[f"{task}_class"], stored[f"pred_{task}_class"])
+            np.testing.assert_allclose(
+                predictions[f"{task}_probs"], stored[f"pred_{task}_probs"], rtol=1e-5, atol=1e-6
+            )
+        np.testing.assert_allclose(predictions["stiffness"], stored["pred_stiffness"], rtol=1e-5)
+        labels = {k: stored[k] for k in ("mass_class", "friction_class", "stiffness")}
+        row_metrics = table_row(predictions, {**labels, "episode": episode_M})
+        for name, value in metrics["test"].items():
+            assert row_metrics[name] == pytest.approx(value, rel=1e-5, abs=1e-6), name
+
+
+def test_loaded_variables_fit_a_fresh_model_and_name_what_is_missing(held, tmp_path):
+    # so that fine-tuning can start from them: same collections, structure and shapes
+    _, variables, model_cfg, _ = load_predictor(held["out"], 1)
+    example = {k: np.ones(s.shape, s.dtype) for k, s in batch_spec(model_cfg, 1).items()}
+    fresh = jax.eval_shape(
+        lambda key: ViTacPhys(model_cfg).init(key, example, train=False), jax.random.key(0)
+    )
+    for name in ("params", "batch_stats"):
+        shapes = jax.tree.map(lambda x: (x.shape, x.dtype), variables[name])
+        assert shapes == jax.tree.map(lambda x: (x.shape, x.dtype), fresh[name])
+    assert variables["normalizer"].mu.shape == () and variables["normalizer"].sigma.shape == ()
+    with pytest.raises(ValueError, match="no seed 5"):
+        load_predictor(held["out"], 5)
+    with pytest.raises(ValueError, match="no row 'x'"):
+        load_predictor(held["out"], 0, row="x")
+    with pytest.raises(FileNotFoundError, match="not a run folder"):
+        load_predictor(tmp_path, 0)

@@ -218,3 +218,50 @@ def test_object_cv_bad_folds_are_errors_naming_what_is_wrong():
     split = S.make_split("held_out_object", OBJECTS, EPISODES, 0)
     with pytest.raises(ValueError, match=r"folds=None, expected an int >= 2"):
         S.Split(**{**split.__dict__, "protocol": "object_cv"})
+
+
+# The transfer protocol (Table V): robot teleoperation, matched-action human (H), robot-style (Aug).
+
+
+def _transfer_episodes(n_tele=10):
+    """Ten teleoperation episodes per object (the first flagged), two H and two Aug per ID object."""
+    ids, embodiment, clean = [], [], []
+    for r in OBJECTS:
+        for k in range(n_tele):
+            ids.append(r["object_id"]), embodiment.append("robot"), clean.append(k != 0)
+        if not r.get("ood_pair"):
+            for e in ("human", "human", "human-robot-style", "human-robot-style"):
+                ids.append(r["object_id"]), embodiment.append(e), clean.append(True)
+    return ids, embodiment, np.array(clean)
+
+
+def test_transfer_split_cuts_each_id_objects_clean_teleoperation_8_to_2():
+    ids, emb, clean = _transfer_episodes()
+    split = S.transfer_split(OBJECTS, ids, emb, clean, seed=0, sources=("tele",))
+    ids_a, emb_a = np.array(ids, dtype=object), np.array(emb, dtype=object)
+    for subset in (split.train, split.val, split.test):
+        assert set(emb_a[subset]) == {"robot"} and clean[subset].all()
+        assert not set(ids_a[subset]) & OOD
+    for obj in {r["object_id"] for r in OBJECTS} - OOD:  # 9 clean: 2 test, 1 val, 6 train
+        assert [(ids_a[s] == obj).sum() for s in (split.train, split.val, split.test)] == [6, 1, 2]
+    ood = S.transfer_ood_test(OBJECTS, ids, emb, clean)
+    assert set(ids_a[ood]) == OOD and set(emb_a[ood]) == {"robot"} and clean[ood].all()
+    assert ood.size == 9 * len(OOD)
+
+
+def test_transfer_sources_add_only_to_train_and_keep_the_test_set():
+    ids, emb, clean = _transfer_episodes()
+    emb_a = np.array(emb, dtype=object)
+    base = S.transfer_split(OBJECTS, ids, emb, clean, seed=3, sources=("tele",))
+    full = S.transfer_split(OBJECTS, ids, emb, clean, seed=3, sources=("tele", "aug", "h"))
+    np.testing.assert_array_equal(base.test, full.test)
+    np.testing.assert_array_equal(base.val, full.val)
+    added = np.setdiff1d(full.train, base.train)
+    assert sorted(set(emb_a[added])) == ["human", "human-robot-style"]
+    assert added.size == 4 * len({r["object_id"] for r in OBJECTS} - OOD)
+    other = S.transfer_split(OBJECTS, ids, emb, clean, seed=4, sources=("tele",))
+    assert not np.array_equal(base.test, other.test)
+    with pytest.raises(ValueError, match="holding 'tele'"):
+        S.transfer_split(OBJECTS, ids, emb, clean, seed=0, sources=("h",))
+    with pytest.raises(ValueError, match="embodiments"):
+        S.transfer_split(OBJECTS, ids, ["glove"] * len(ids), clean, seed=0)

@@ -18,6 +18,8 @@ from __future__ import annotations
 import os
 from typing import Any
 
+import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 
@@ -78,3 +80,37 @@ def restore_checkpoint(
         ),
     )
     return restored["state"], int(number), dict(restored["metadata"] or {})
+
+
+def read_metadata(manager: ocp.CheckpointManager, number: int) -> dict:
+    """The JSON metadata of checkpoint `number`, without restoring its arrays."""
+    manager.wait_until_finished()
+    restored = manager.restore(
+        int(number), args=ocp.args.Composite(metadata=ocp.args.JsonRestore())
+    )
+    return dict(restored["metadata"] or {})
+
+
+def restore_host_arrays(
+    manager: ocp.CheckpointManager, number: int, entries: tuple[str, ...]
+) -> dict[str, Any]:
+    """Some top-level entries of checkpoint `number`'s state as numpy arrays, without a template.
+
+    The arrays come back with their saved shapes (the seed axis included) whatever the devices
+    and shardings that wrote them, so that a state trained on accelerators loads on a laptop,
+    and the rest of the state (e.g. the optimiser's) is neither needed nor read.
+    """
+    manager.wait_until_finished()
+    # The manager's "state" item of `save_checkpoint` is a standard orbax pytree in <number>/state.
+    path = os.path.join(os.fspath(manager.directory), str(int(number)), "state")
+    with ocp.PyTreeCheckpointer() as checkpointer:
+        saved = checkpointer.metadata(path).item_metadata
+        missing = [e for e in entries if e not in saved]
+        if missing:
+            raise KeyError(f"{path}: the checkpoint's state has no {missing}")
+        item = {e: saved[e] for e in entries}
+        as_numpy = jax.tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), item)
+        return checkpointer.restore(
+            path,
+            args=ocp.args.PyTreeRestore(item=item, restore_args=as_numpy, partial_restore=True),
+        )

@@ -29,12 +29,12 @@ import numpy as np
 import optax
 from flax import traverse_util
 
-from vitacphys_jax import augment, ordinal
+from vitacphys_jax import augment, inference, training_loop
 from vitacphys_jax.batch_spec import batch_spec
 from vitacphys_jax.config import SEED_LOOPS, ModelConfig, TrainConfig
 from vitacphys_jax.gradnorm import per_task_grad_norms
 from vitacphys_jax.losses import TASKS, task_losses
-from vitacphys_jax.normalization import StiffnessNormalizer, denormalize
+from vitacphys_jax.normalization import StiffnessNormalizer
 from vitacphys_jax.predictor import SHARED_PARAM_PATHS, TOP_PARAM_PATHS, ViTacPhys
 from vitacphys_jax.sharding import put_seeds, replicated_sharding, seed_mesh, seed_sharding
 from vitacphys_jax.task_weighting import make_weighting
@@ -315,31 +315,22 @@ def _composed(gradients: Callable, update: Callable) -> Callable:
 def build_eval_step(
     model_cfg: ModelConfig,
 ) -> Callable[[TrainState, Mapping[str, jax.Array]], dict]:
-    """Pure single-seed `eval_step(state, batch) -> predictions`.
+    """Pure single-seed `eval_step(state, batch) -> predictions`: the state's model through
+    `vitacphys_jax.inference.make_predict` (predictions as documented there).
 
     predictions: "mass_class", "friction_class" (B,) int32 (ordinal: the paper's cutpoint rule;
     ce: argmax), "mass_probs", "friction_probs" (B, 3), "stiffness" (B,) in N/mm,
     "stiffness_normalized" (B,).
     """
-    model = ViTacPhys(model_cfg)
+    predict = inference.make_predict(model_cfg)
 
     def eval_step(state: TrainState, batch: Mapping[str, jax.Array]) -> dict:
-        outputs, aux = model.apply(
-            {"params": state.params, "batch_stats": state.batch_stats}, batch, False
-        )
-        predictions = {}
-        for task in ("mass", "friction"):
-            if model_cfg.head == "ordinal":
-                cut = aux[f"{task}_cutpoints"]
-                probs = ordinal.class_probs(outputs[task], cut, model_cfg.ordinal_scale)
-                classes = ordinal.decode(outputs[task], cut)
-            else:
-                probs = jax.nn.softmax(outputs[task].astype(jnp.float32), axis=-1)
-                classes = jnp.argmax(outputs[task], axis=-1).astype(jnp.int32)
-            predictions[f"{task}_class"], predictions[f"{task}_probs"] = classes, probs
-        predictions["stiffness_normalized"] = outputs["stiffness"]
-        predictions["stiffness"] = denormalize(state.normalizer, outputs["stiffness"])
-        return predictions
+        variables = {
+            "params": state.params,
+            "batch_stats": state.batch_stats,
+            "normalizer": state.normalizer,
+        }
+        return predict(variables, batch)
 
     return eval_step
 
@@ -535,7 +526,7 @@ def _unrolled_train_step(
 
     def one_step(states, *inputs):
         per_seed = [
-            seed_gradients(jax.tree.map(lambda x: x[i], states), *_of_seed(inputs, in_axes, i))
+            seed_gradients(*_of_seed((states, *inputs), (0, *in_axes), i))
             for i in range(num_seeds)
         ]
         return update_all(states, *per_seed)
@@ -682,8 +673,10 @@ def _make_eval_step(model_cfg, num_seeds, gather, devices, seed_loop):
     )
 
 
-class NonFiniteLossError(FloatingPointError):
-    """A task loss became NaN or infinite; the message names the step, the seed and the task."""
+# Raised by check_finite and by the training loop (it lives there; kept here for the steps' users).
+NonFiniteLossError = training_loop.NonFiniteLossError
+# The loss metrics of the steps, in the order a non-finite one is reported (tasks, then total).
+LOSS_NAMES = tuple(f"loss/{t}" for t in TASKS) + ("loss",)
 
 
 def check_finite(metrics: Mapping[str, Any]) -> None:
@@ -692,20 +685,4 @@ def check_finite(metrics: Mapping[str, Any]) -> None:
     Accepts the metrics of the step functions, on the host or the device: leaves () (one seed,
     unvmapped), (S,) or (S, K) (seed axis first). The step number comes from metrics["step"].
     """
-    steps = np.asarray(metrics["step"])
-    names = [f"loss/{t}" for t in TASKS] + ["loss"]
-    found = []
-    for rank, name in enumerate(names):
-        if name not in metrics:
-            continue
-        values = np.asarray(metrics[name])
-        for index in np.argwhere(~np.isfinite(values)):
-            where = tuple(index)
-            seed = int(where[0]) if where else None
-            found.append((int(steps[where]), seed or 0, rank, seed, name, float(values[where])))
-    if not found:
-        return
-    step, _, _, seed, name, value = min(found)
-    task = "total" if name == "loss" else name.split("/", 1)[1]
-    of_seed = "" if seed is None else f" of seed {seed}"
-    raise NonFiniteLossError(f"non-finite {task} loss ({value}) at step {step}{of_seed}")
+    training_loop.check_finite(metrics, LOSS_NAMES)

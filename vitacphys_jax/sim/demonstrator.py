@@ -17,11 +17,15 @@ which they would be crushed. This person
   late or dropped (drops are kept);
 - in the stiffness-measurement pinch, squeezes thumb against index with a slow force ramp.
 
-The policy is pure: `plan(key, lab, episode)` draws the person's per-trial estimates;
-`act(lab, plan, demo_state, env_state)` returns the six joint targets.
+The policy is pure: `plan(key, lab, episode, script, operator)` draws the person's per-trial
+estimates; `act(lab, plan, demo_state, env_state, operator)` returns the six joint targets.
+`OperatorConfig` holds who is acting: its defaults are this person's values; the robot's
+teleoperator (`teleop.py`) is another instance of the same policy.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -37,12 +41,69 @@ SLIP_M = 0.0003  # felt slip per frame (~1 cm/s)
 TOUCH_N = 3.0  # most actuator force a closing finger carries into first touch
 
 
+@dataclasses.dataclass(frozen=True)
+class OperatorConfig:
+    """Who sets the grip: the defaults are the glove-wearing person of the human dataset.
+
+    Attributes:
+      mass_sigma, friction_sigma, stiffness_sigma, width_sigma: log-normal spreads of the
+        per-trial estimates around the believed values (a visual guess of mass, friction felt
+        at touch, ...).
+      safety: range of the per-trial safety margin; shake_safety multiplies it for shaking.
+      max_pinch_n: the most thumb force ever planned, N. crush_fraction: the plan stays under
+        this fraction of the estimated crushing force.
+      f_min: range of the per-trial least planned grip, N.
+      force_sigma: log-normal spread of a per-trial error of the force actually applied against
+        the force intended (a teleoperator's glove-to-hand mapping); scales the plan, the crush
+        guard and the load-following grip. 0: none (and no draw).
+      slip_boost, max_boost: grip multiplier per felt slip, and its ceiling.
+      creep_m: a slow slide of the object through the fingers, accumulated since the grasp (or
+        the last correction), that counts as a slip; 0: not watched (the person, whose trials
+        last under 2 s).
+    """
+
+    mass_sigma: float = 0.2
+    friction_sigma: float = 0.12
+    stiffness_sigma: float = 0.3
+    width_sigma: float = 0.04
+    safety: tuple[float, float] = (1.5, 2.2)
+    shake_safety: float = 1.3
+    max_pinch_n: float = MAX_PINCH_N
+    crush_fraction: float = 0.75
+    f_min: tuple[float, float] = (0.6, 1.0)
+    force_sigma: float = 0.0
+    slip_boost: float = 1.25
+    max_boost: float = 2.5
+    creep_m: float = 0.0
+
+    def __post_init__(self):
+        for name in ("mass_sigma", "friction_sigma", "stiffness_sigma", "width_sigma", "force_sigma"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"OperatorConfig: {name}={getattr(self, name)} not in [0, 1]")
+        for name in ("safety", "f_min"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= hi:
+                raise ValueError(f"OperatorConfig: {name}={getattr(self, name)} must be 0 < lo <= hi")
+        if not 0 < self.crush_fraction <= 1.0:
+            raise ValueError(f"OperatorConfig: crush_fraction={self.crush_fraction} not in (0, 1]")
+        if self.max_pinch_n <= self.f_min[1]:
+            raise ValueError(f"OperatorConfig: max_pinch_n={self.max_pinch_n} <= f_min {self.f_min}")
+        if not 0.0 <= self.creep_m <= 0.05:
+            raise ValueError(f"OperatorConfig: creep_m={self.creep_m} not in [0, 0.05] m")
+        if self.shake_safety < 1.0 or self.slip_boost < 1.0 or self.max_boost < 1.0:
+            raise ValueError("OperatorConfig: shake_safety, slip_boost and max_boost must be >= 1")
+
+
+HUMAN_OPERATOR = OperatorConfig()
+
+
 @struct.dataclass
 class Plan:
     """A person's intentions for one trial."""
 
     f_plan: jax.Array  # planned steady grip: thumb force, N (index and middle share it)
     f_cap: jax.Array  # crush guard, N per side
+    force_scale: jax.Array  # applied / intended force (the operator's force error)
     safety: jax.Array
     mu_est: jax.Array
     split: jax.Array  # (3,) share of the grip per pad
@@ -63,18 +124,26 @@ class DemoState:
     target: jax.Array  # (6,) joint targets
     boost: jax.Array  # grip multiplier raised by felt slips
     rel_z: jax.Array  # object height relative to the wrist at the previous frame
+    creep_ref: jax.Array  # relative height at the grasp or at the last creep correction
     t_touch: jax.Array  # first frame the grasp closed (thumb and the opposing side touch); -1 before
 
 
-def plan(key: jax.Array, lab: env_lib.Lab, episode: env_lib.Episode, script: env_lib.Script) -> Plan:
-    """Draw the person's per-trial estimates and intentions."""
-    k = jax.random.split(key, 10)
-    u = lambda i, lo, hi: jax.random.uniform(k[i], (), minval=lo, maxval=hi)  # noqa: E731
-    mass_est = episode.mass * jnp.exp(0.2 * jax.random.normal(k[0]))
-    mu_est = episode.friction * jnp.exp(0.12 * jax.random.normal(k[1]))
-    k_est = episode.stiffness * jnp.exp(0.3 * jax.random.normal(k[2]))
+def plan(
+    key: jax.Array, lab: env_lib.Lab, episode: env_lib.Episode, script: env_lib.Script,
+    operator: OperatorConfig = HUMAN_OPERATOR,
+) -> Plan:
+    """Draw the operator's per-trial estimates (around `episode`'s values, what they believe)
+    and intentions."""
+    # One key per draw. Partitionable threefry: split(key, 11)[:10] equals split(key, 10), so
+    # the force error's key (10) left the person's ten draws as they were.
+    k = jax.random.split(key, 11)
+    u = lambda i, lo, hi: jax.random.uniform(k[i], (), minval=lo, maxval=hi)
+    op = operator
+    mass_est = episode.mass * jnp.exp(op.mass_sigma * jax.random.normal(k[0]))
+    mu_est = episode.friction * jnp.exp(op.friction_sigma * jax.random.normal(k[1]))
+    k_est = episode.stiffness * jnp.exp(op.stiffness_sigma * jax.random.normal(k[2]))
     # People keep a wider margin when they are about to swing an object about.
-    safety = u(3, 1.5, 2.2) * jnp.where(episode.protocol == env_lib.SHAKING, 1.3, 1.0)
+    safety = u(3, *op.safety) * jnp.where(episode.protocol == env_lib.SHAKING, op.shake_safety, 1.0)
     shaking = episode.protocol == env_lib.SHAKING
     pinch = episode.protocol == env_lib.PINCH
     # Peak acceleration the person expects: a lift start, or the swings of shaking.
@@ -87,17 +156,23 @@ def plan(key: jax.Array, lab: env_lib.Lab, episode: env_lib.Episode, script: env
     f_need = safety * mass_est * jnp.maximum((GRAVITY + accel) / (2.0 * mu_est), accel * along)
     gentle = jnp.clip((k_est / 2.0) ** 0.1, 0.8, 1.0)
     f_crush_est = k_est * episode.crush_mm / 2.0  # both jaws compress: x_total = 2 F / k
-    f_cap = jnp.minimum(0.75 * f_crush_est, MAX_PINCH_N)
-    f_min = u(4, 0.6, 1.0)
+    f_cap = jnp.minimum(op.crush_fraction * f_crush_est, op.max_pinch_n)
+    f_min = u(4, *op.f_min)
     f_plan = jnp.clip(f_need * gentle, f_min, f_cap)
     f_plan = jnp.maximum(f_plan, 2.0 * env_lib.F_TOUCH)
-    hx_est = episode.half[0] * jnp.exp(0.04 * jax.random.normal(k[5]))
+    if op.force_sigma > 0:  # static: the person's program has no such draw
+        # The hand applies another force than the operator means, the same way all trial long.
+        force_scale = jnp.exp(op.force_sigma * jax.random.normal(k[10]))
+    else:
+        force_scale = jnp.float32(1.0)
+    hx_est = episode.half[0] * jnp.exp(op.width_sigma * jax.random.normal(k[5]))
     theta_c = jnp.stack([lab.theta_for_width(hx_est, f) for f in range(3)])
     # The stiffness pinch stays pre-yield: at most 60% of the crush force, up to 12 N.
     pinch_max = jnp.clip(0.6 * episode.stiffness * episode.crush_mm / 2.0, 0.6, 12.0)
     return Plan(
         f_plan=f_plan,
         f_cap=jnp.maximum(f_cap, 2.0 * env_lib.F_TOUCH),
+        force_scale=force_scale,
         safety=safety,
         mu_est=mu_est,
         split=jnp.where(pinch, jnp.array([1.0, 1.0, 0.0]), jnp.array([1.0, 0.5, 0.5])),
@@ -125,7 +200,8 @@ def _force_gain(lab: env_lib.Lab, k_est) -> jax.Array:
 
 def init(state: env_lib.State) -> DemoState:
     return DemoState(
-        target=state.data.ctrl[:6], t_touch=jnp.int32(-1), boost=jnp.float32(1.0), rel_z=_rel_z(state)
+        target=state.data.ctrl[:6], t_touch=jnp.int32(-1), boost=jnp.float32(1.0), rel_z=_rel_z(state),
+        creep_ref=_rel_z(state),
     )
 
 
@@ -133,8 +209,9 @@ def _rel_z(state: env_lib.State):
     return state.metrics["object_pos"][2] - state.metrics["wrist_pos"][2]
 
 
-def desired_forces(plan: Plan, demo: DemoState, state: env_lib.State) -> jax.Array:
-    """Desired normal force per pad `(3,)` at this frame."""
+def desired_forces(plan: Plan, demo: DemoState, state: env_lib.State, scaled: bool = False) -> jax.Array:
+    """Desired normal force per pad `(3,)` at this frame; `scaled` (static) applies the
+    operator's force error (the person's program leaves it out)."""
     t = state.t.astype(jnp.float32)
     since = jnp.where(demo.t_touch >= 0, t - demo.t_touch.astype(jnp.float32), 0.0)
     ramp = jnp.clip(since / plan.ramp_frames, 0.0, 1.0)
@@ -146,11 +223,16 @@ def desired_forces(plan: Plan, demo: DemoState, state: env_lib.State) -> jax.Arr
     closed = demo.t_touch >= 0
     # Until every engaged pad touches, a touching finger only keeps a light contact.
     grip = jnp.where(closed, jnp.where(plan.pinch, squeeze, grip), 0.0)
+    if scaled:
+        grip = grip * plan.force_scale
     return jnp.maximum(plan.split * grip, 1.5 * env_lib.F_TOUCH)
 
 
-def act(lab: env_lib.Lab, plan: Plan, demo: DemoState, state: env_lib.State) -> tuple[jax.Array, DemoState]:
-    """Joint targets `(6,)` for this frame and the person's updated state."""
+def act(
+    lab: env_lib.Lab, plan: Plan, demo: DemoState, state: env_lib.State,
+    operator: OperatorConfig = HUMAN_OPERATOR,
+) -> tuple[jax.Array, DemoState]:
+    """Joint targets `(6,)` for this frame and the operator's updated state."""
     force_3 = state.obs["pad_force"]
     touching_3 = force_3 > env_lib.F_TOUCH
     closed = env_lib.grasp_closed(force_3, plan.engaged)
@@ -159,9 +241,17 @@ def act(lab: env_lib.Lab, plan: Plan, demo: DemoState, state: env_lib.State) -> 
     # once and answered with a firmer grip, as people do within ~0.1 s.
     rel_z = _rel_z(state)
     slipped = (t_touch >= 0) & (demo.rel_z - rel_z > SLIP_M) & ~plan.pinch
-    boost = jnp.where(slipped, jnp.minimum(demo.boost * 1.25, 2.5), demo.boost)
-    demo = demo.replace(t_touch=t_touch, boost=boost, rel_z=rel_z)
-    f_des_3 = desired_forces(plan, demo, state)
+    creep_ref = demo.creep_ref
+    if operator.creep_m > 0:  # static: the person's program has no creep watch
+        # A teleoperator watching the camera sees a slow slide that no single frame shows (the
+        # grip creeping over seconds of holding) and squeezes harder each time it adds up.
+        creep_ref = jnp.where((demo.t_touch < 0) & (t_touch >= 0), rel_z, creep_ref)
+        crept = (t_touch >= 0) & (creep_ref - rel_z > operator.creep_m) & ~plan.pinch
+        slipped = slipped | crept
+        creep_ref = jnp.where(crept, rel_z, creep_ref)
+    boost = jnp.where(slipped, jnp.minimum(demo.boost * operator.slip_boost, operator.max_boost), demo.boost)
+    demo = demo.replace(t_touch=t_touch, boost=boost, rel_z=rel_z, creep_ref=creep_ref)
+    f_des_3 = desired_forces(plan, demo, state, scaled=operator.force_sigma > 0)
 
     target_3 = demo.target[1:4]
     q_3 = state.obs["proprio"][1:4]

@@ -8,7 +8,12 @@ closed loop later.
 
 The script is event-driven like a person's: approach the grasp pose, and once every engaged
 pad touches the object, hold for a moment, then lift (vertical protocol), lift and shake
-laterally (shaking protocol), or stay put (the stiffness-measurement pinch).
+laterally (shaking protocol), or stay put (the stiffness-measurement pinch). After the lift the
+wrist stays at lift height for as long as the trial runs.
+
+The state carries the grasp evaluator (`outcomes.py`) like a mujoco_playground state: its
+accumulators in `info["outcome"]`, updated every step, the verdict so far in `metrics`, `reward`
+(the change of the outcome score) and `done` (judged). None of it feeds back into the physics.
 
 All functions are pure and jit/vmap-able; batch over objects by vmapping over a batched model
 (`world.batched_model`) and stacked `Episode`s.
@@ -24,12 +29,14 @@ from flax import struct
 from mujoco import mjx
 
 from vitacphys_jax.sim import hand as hand_lib
+from vitacphys_jax.sim import outcomes as outcomes_lib
 from vitacphys_jax.sim import tactile as tactile_lib
 from vitacphys_jax.sim import world
 
 PROTOCOLS = ("vertical", "shaking", "pinch")
 VERTICAL, SHAKING, PINCH = 0, 1, 2
 F_TOUCH = 0.2  # N: a pad counts as touching above this normal force
+_DEFAULT_TACTILE = tactile_lib.TactileConfig()
 
 
 @struct.dataclass
@@ -67,7 +74,15 @@ class Script:
 
 @struct.dataclass
 class State:
-    """Environment state; `obs` holds what a policy may read, `metrics` the evaluator's view."""
+    """Environment state, with the fields of a mujoco_playground `State`.
+
+    obs: what a policy may read (tactile maps, hand joints, pad forces). metrics: the
+    evaluator's view of this frame (object and wrist motion, compression, and the grasp outcome
+    so far: `outcomes.summary` less g-bar). reward float32: the change of the outcome score at
+    this step (`outcomes.score`), so a trial's rewards sum to its score. done float32: 1 once the
+    evaluator has judged the trial (dropped, or held for the hold time). info: `"outcome"`, the
+    evaluator's accumulators (`outcomes.OutcomeState`); `outcomes.summary` of it adds g-bar.
+    """
 
     data: mjx.Data
     t: jax.Array  # frame index
@@ -76,24 +91,35 @@ class State:
     t_grasp: jax.Array  # first frame at which every engaged pad touched; -1 before
     obs: dict
     metrics: dict
+    reward: jax.Array
+    done: jax.Array
+    info: dict
 
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-    """Scene randomisation and sensing.
+    """Scene randomisation, sensing and the evaluator.
 
     object_xy_m: half-range of the object's placement; object_yaw_rad: half-range of its yaw.
+    outcome: the grasp evaluator's rules; its calibration must be the tactile sensor's.
     """
 
     object_xy_m: float = 0.02
     object_yaw_rad: float = 0.8
-    tactile: tactile_lib.TactileConfig = tactile_lib.TactileConfig()
+    tactile: tactile_lib.TactileConfig = _DEFAULT_TACTILE
+    outcome: outcomes_lib.OutcomeConfig = outcomes_lib.DEFAULT
 
     def __post_init__(self):
         if not 0 <= self.object_xy_m <= 0.1:
             raise ValueError(f"EnvConfig: object_xy_m={self.object_xy_m} not in [0, 0.1]")
         if not 0 <= self.object_yaw_rad <= 3.2:
             raise ValueError(f"EnvConfig: object_yaw_rad={self.object_yaw_rad} not in [0, 3.2]")
+        tac, out = self.tactile, self.outcome
+        if (tuple(out.calib_a), tuple(out.calib_b)) != (tuple(tac.calib_a), tuple(tac.calib_b)):
+            raise ValueError(
+                f"EnvConfig: the evaluator's calibration ({out.calib_a}, {out.calib_b}) is not "
+                f"the sensor's ({tac.calib_a}, {tac.calib_b})"
+            )
 
 
 def grasp_closed(pad_force_3, engaged_3):
@@ -258,8 +284,36 @@ class Lab:
             t_grasp=jnp.int32(-1),
             obs={},
             metrics={},
+            reward=jnp.float32(0.0),
+            done=jnp.float32(0.0),
+            info={},
         )
-        return self._observe(mx, state), posture
+        state = self._observe(mx, state)
+        judge = outcomes_lib.init(state.metrics["object_pos"], episode.crush_mm, self.config.outcome)
+        return self._judge(state, judge), posture
+
+    def _judge(self, state: State, judge: outcomes_lib.OutcomeState) -> State:
+        """The evaluator takes in the frame just observed; reward, done and outcome metrics."""
+        cfg = self.config.outcome
+        m = state.metrics
+        new = outcomes_lib.update(
+            judge, m["object_pos"], m["wrist_pos"], m["compression_m"], state.obs["tactile"], cfg
+        )
+        verdict = {
+            "outcome": outcomes_lib.classify(new, cfg),
+            "lifted": new.lifted,
+            "dropped": new.dropped,
+            "over_force": outcomes_lib.over_force(new),
+            "held_s": new.held_frames.astype(jnp.float32) / cfg.fps,
+            "max_compression_mm": new.max_compression_mm,
+        }
+        reward = outcomes_lib.score(new, cfg) - outcomes_lib.score(judge, cfg)
+        return state.replace(
+            metrics={**m, **verdict},
+            reward=reward,
+            done=new.judged.astype(jnp.float32),
+            info={**state.info, "outcome": new},
+        )
 
     def _observe(self, mx, state: State) -> State:
         ix, d = self.ix, state.data
@@ -306,10 +360,10 @@ class Lab:
             return mjx.step(mx, d), None
 
         d, _ = jax.lax.scan(substep, state.data, jnp.arange(world.SUBSTEPS))
-        new = state.replace(data=d, t=state.t + 1, t_grasp=t_grasp)
-        return self._observe(mx, new)
+        new = self._observe(mx, state.replace(data=d, t=state.t + 1, t_grasp=t_grasp))
+        return self._judge(new, state.info["outcome"])
 
-    def bind(self, mx: mjx.Model, episode: Episode) -> "BoundLab":
+    def bind(self, mx: mjx.Model, episode: Episode) -> BoundLab:
         return BoundLab(self, mx, episode)
 
 

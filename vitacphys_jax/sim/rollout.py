@@ -18,10 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from vitacphys_jax.sim import camera
-from vitacphys_jax.sim import demonstrator
+from vitacphys_jax.sim import camera, demonstrator, outcomes, presets, world
 from vitacphys_jax.sim import env as env_lib
-from vitacphys_jax.sim import presets, world
+
+DEFAULT_ENV = env_lib.EnvConfig()
 
 
 def episodes_from_specs(specs, protocols) -> env_lib.Episode:
@@ -41,19 +41,28 @@ def episodes_from_specs(specs, protocols) -> env_lib.Episode:
     )
 
 
-def trial(lab: env_lib.Lab, mx: mjx.Model, key: jax.Array, episode: env_lib.Episode, n_frames: int) -> dict:
-    """One trial of the simulated person; per-frame records with a leading `(n_frames,)` axis.
+def trial(
+    lab: env_lib.Lab, mx: mjx.Model, key: jax.Array, episode: env_lib.Episode, n_frames: int,
+    belief: env_lib.Episode | None = None,
+    operator: demonstrator.OperatorConfig = demonstrator.HUMAN_OPERATOR,
+) -> dict:
+    """One trial of the simulated operator; per-frame records with a leading `(n_frames,)` axis.
 
-    Frame t holds the observation at t and the action taken from it.
+    `episode` is the object as it is (the world and the evaluator use it), `belief` what the
+    operator believes it is (default: the same). Frame t holds the observation at t, the action
+    taken from it, and the evaluator's verdict after frames 0..t (`outcome/<name>`, the keys of
+    `outcomes.summary`).
     """
+    belief = episode if belief is None else belief
     k_reset, k_plan = jax.random.split(key)
     state, _ = lab.reset(mx, k_reset, episode)
-    person = demonstrator.plan(k_plan, lab, episode, state.script)
+    person = demonstrator.plan(k_plan, lab, belief, state.script, operator)
     demo = demonstrator.init(state)
+    out_cfg = lab.config.outcome
 
     def frame(carry, _):
         state, demo = carry
-        action, demo = demonstrator.act(lab, person, demo, state)
+        action, demo = demonstrator.act(lab, person, demo, state, operator)
         record = {
             "tactile": state.obs["tactile"],
             "qpos": state.data.qpos.astype(jnp.float32),
@@ -66,7 +75,11 @@ def trial(lab: env_lib.Lab, mx: mjx.Model, key: jax.Array, episode: env_lib.Epis
             "compression_m": state.metrics["compression_m"],
             "separation_m": state.metrics["separation_m"],
             "t_grasp": state.t_grasp,
+            "reward": state.reward,
+            "done": state.done,
         }
+        verdict = outcomes.summary(state.info["outcome"], out_cfg)
+        record.update({f"outcome/{k}": v for k, v in verdict.items()})
         state = lab.step(mx, state, action)
         return (state, demo), record
 
@@ -75,19 +88,25 @@ def trial(lab: env_lib.Lab, mx: mjx.Model, key: jax.Array, episode: env_lib.Epis
     return records
 
 
-@functools.lru_cache(maxsize=None)
-def compiled_trials(embodiment: str, n_frames: int):
-    """`jit(vmap(trial))` for an embodiment and length: call with (model, in_axes-tree-id, ...).
+@functools.cache
+def compiled_trials(
+    embodiment: str, n_frames: int,
+    operator: demonstrator.OperatorConfig = demonstrator.HUMAN_OPERATOR,
+    env_config: env_lib.EnvConfig = DEFAULT_ENV,
+):
+    """`jit(vmap(trial))` for an embodiment, length, operator and environment configuration.
 
-    Returns a function `(batched_model, in_axes, keys (B,), episodes (B,)) -> records (B, T, ...)`;
-    jax caches one executable per batch size and in_axes structure.
+    Returns a function `(batched_model, in_axes, keys (B,), episodes (B,), beliefs (B,)) ->
+    records (B, T, ...)`; jax caches one executable per batch size and in_axes structure.
     """
-    lab = env_lib.Lab(embodiment)
+    lab = env_lib.Lab(embodiment, env_config)
 
     @functools.partial(jax.jit, static_argnums=(1,))
-    def run(mx_b, in_axes, keys, episodes):
-        fn = functools.partial(trial, lab, n_frames=n_frames)
-        return jax.vmap(fn, in_axes=(in_axes.tree, 0, 0))(mx_b, keys, episodes)
+    def run(mx_b, in_axes, keys, episodes, beliefs):
+        fn = functools.partial(trial, lab, n_frames=n_frames, operator=operator)
+        return jax.vmap(lambda m, k, e, b: fn(m, k, e, belief=b), in_axes=(in_axes.tree, 0, 0, 0))(
+            mx_b, keys, episodes, beliefs
+        )
 
     return run
 
@@ -106,14 +125,21 @@ class StaticAxes:
         return isinstance(other, StaticAxes) and self._key == other._key
 
 
-def simulate(embodiment: str, specs, protocols, keys, n_frames: int, beliefs=None) -> dict:
+def simulate(
+    embodiment: str, specs, protocols, keys, n_frames: int, beliefs=None,
+    operator: demonstrator.OperatorConfig = demonstrator.HUMAN_OPERATOR,
+    env_config: env_lib.EnvConfig = DEFAULT_ENV,
+) -> dict:
     """Run trials of `specs[i]` under `protocols[i]` with `keys[i]`; returns numpy records.
 
     Args:
       specs: B `ObjectSpec`s (repeat an object for several trials). protocols: B names from
         `env.PROTOCOLS`. keys: `(B,)` typed PRNG keys. n_frames: frames per trial.
-      beliefs: optional B `ObjectSpec`s the person believes they are handling (their estimates
-        are drawn around these values instead of the true ones), e.g. to provoke a too-weak grip.
+      beliefs: optional B `ObjectSpec`s the operator believes they are handling (their estimates
+        are drawn around these values instead of the true ones), e.g. to provoke a too-weak grip,
+        or the measured labels a teleoperator knows. The world and the evaluator see `specs`.
+      operator: who acts (`demonstrator.OperatorConfig`; default the person of the human data).
+      env_config: the environment's configuration (e.g. the evaluator's hold time).
     Returns:
       dict of `(B, n_frames, ...)` numpy arrays (see `trial`).
     Raises:
@@ -128,13 +154,14 @@ def simulate(embodiment: str, specs, protocols, keys, n_frames: int, beliefs=Non
     mx = world.mjx_model(embodiment)
     fields = world.object_model_fields(embodiment, specs)
     mx_b, in_axes = world.batched_model(mx, fields)
-    episodes = episodes_from_specs(specs if beliefs is None else beliefs, protocols)
-    run = compiled_trials(embodiment, n_frames)
-    out = run(mx_b, StaticAxes(in_axes), keys, episodes)
+    episodes = episodes_from_specs(specs, protocols)
+    believed = episodes if beliefs is None else episodes_from_specs(beliefs, protocols)
+    run = compiled_trials(embodiment, n_frames, operator, env_config)
+    out = run(mx_b, StaticAxes(in_axes), keys, episodes, believed)
     return jax.tree_util.tree_map(np.asarray, out)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def compiled_render(embodiment: str, chunk: int):
     """`jit` of kinematics + wrist-camera rendering for trials' recorded joint positions.
 
