@@ -42,7 +42,8 @@ from experiments.run_record import (
 def _run_rows(run_dir: Path, results: dict, config: dict) -> list[dict]:
     rows = []
     for r in results["rows"]:
-        payload = config["rows"][r["key"]]["payload"]
+        # a Table V training's OOD test row is recorded under the training's key
+        payload = config["rows"][r.get("trained_as", r["key"])]["payload"]
         rows.append(
             {
                 **r,
@@ -62,7 +63,8 @@ def _unique_rows(rows: list[dict]) -> list[dict]:
     """One row per training (fingerprint), named by every table it appears in, with a source."""
     by_run: dict = {}
     for r in rows:
-        key = r.get("fingerprint") or id(r)
+        # a Table V training's ID and OOD rows share its fingerprint but are two test sets
+        key = (r.get("fingerprint"), r.get("split")) if r.get("fingerprint") else id(r)
         if key in by_run:
             by_run[key]["names"].append(r["name"])
         else:
@@ -119,7 +121,10 @@ def archive_run(run_dir: Path, archive_dir: Path) -> Path:
     # Each row's per-seed metrics (test metrics, split, per-epoch history: what the notes quote
     # about training) and result are small; the checkpoints, predictions and plots stay in the
     # run folder.
-    for folder in row_folders(run_dir):
+    # (a Table V row's OOD test files are in its ood/ subfolder)
+    folders = row_folders(run_dir)
+    folders += [f / "ood" for f in folders if (f / "ood").is_dir()]
+    for folder in folders:
         for pattern in ROW_RECORD_GLOBS:
             for path in sorted(folder.glob(pattern)):
                 rel = path.relative_to(run_dir)

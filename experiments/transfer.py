@@ -100,6 +100,7 @@ def ood_row(row: dict, variant, name: str) -> dict:
         **row,
         **_identity(variant),
         "key": f"{variant.key}-{name}",
+        "trained_as": variant.key,
         "label": f"OOD, {variant.label}",
         "split": name,
         "folder": name,

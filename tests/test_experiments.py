@@ -795,6 +795,11 @@ def test_table5_tests_each_training_on_id_and_ood_episodes(table5_run):
     assert payload["init"] == "pretrained" and payload["sources"] == ["tele", "aug", "h"]
     assert payload["pretrained"]["row"] == "in_distribution"
     assert "OOD, Fine-tuned, Tele+Aug+H" in table5_run["stdout"]
+    target = out.parent / "RESULTS-table5.md"
+    assert results_md.main([str(out), "--out", str(target)]) == 0
+    text = target.read_text()
+    assert "| OOD, Fine-tuned, Tele+Aug+H — ours (1 seed)" in text
+    assert "| OOD, fine-tuned, Tele+Aug+H — paper (Table V)" in text
 
 
 def test_fine_tuning_needs_a_run_with_an_in_distribution_row(table5_run, held, tmp_path):
