@@ -17,8 +17,19 @@ if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
         os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
     ).strip()
 
-import jax  # noqa: E402
-import pytest  # noqa: E402
+import tempfile
+
+import jax
+import pytest
+
+# One persistent compilation cache per test run, shared by its xdist workers (named by the run's
+# id, which every worker of a run gets): most of the suite's time is XLA compiling, and several
+# test files compile the same programs (the robot rollout, the tiny training steps) in different
+# workers. A run starts from an empty cache, so no test sees a program of other code.
+_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+_CACHE = os.path.join(tempfile.gettempdir(), f"vitacphys-test-xla-{_RUN or os.getpid()}")
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 def pytest_configure(config):
