@@ -23,9 +23,9 @@ import time
 import jax
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from train_step import _flops, parse_overrides, setup  # noqa: E402
+from train_step import _flops, parse_overrides, setup
 
-from experiments.run_record import write_json  # noqa: E402
+from experiments.run_record import write_json
 from vitacphys_jax.config import ABLATIONS
 
 

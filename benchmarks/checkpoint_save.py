@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from vitacphys_jax import checkpoint
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from train_step import init_states  # noqa: E402
+from train_step import init_states
 
 
 def _state(preset: str, num_seeds: int, text_dim: int):

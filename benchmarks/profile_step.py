@@ -1,8 +1,8 @@
 """Where the training step's time goes: a profiler trace of the jitted step, summarised by kernel.
 
 Traces --steps calls of the same step that `benchmarks/train_step.py` times, reads the trace that
-JAX writes in the Chrome trace-event JSON format, and prints, per device stream, the busy time per step and
-its share of the wall time (the rest is launch gaps and host work), time per kernel class
+JAX writes in the Chrome trace-event JSON format, and prints, per device stream, the busy time per
+step and its share of the wall time (the rest is launch gaps and host work), time per kernel class
 (convolution, matmul, XLA fusion, copy, ...) and the top kernels, each with the HLO instruction
 that launched it and that instruction's source (the JAX op name, which carries the Flax module
 path, from the compiled program's metadata: what a fusion like `input_reduce_select_fusion_16`
@@ -184,7 +184,8 @@ def main(argv=None) -> int:
     for t in summary["threads"][: args.threads]:
         share = 100 * t["busy_ms_per_step"] / summary["wall_ms_per_step"]
         print(
-            f"\n{t['process']} | {t['thread']}: busy {t['busy_ms_per_step']:.2f} ms/step ({share:.0f}% of wall)"
+            f"\n{t['process']} | {t['thread']}: busy {t['busy_ms_per_step']:.2f} ms/step "
+            f"({share:.0f}% of wall)"
         )
         print("  " + ", ".join(f"{k} {v:.2f}" for k, v in t["classes_ms_per_step"].items()))
         for k in t["top"]:

@@ -89,7 +89,8 @@ def main(argv=None) -> int:
     device = jax.devices()[0]
     chunk = args.chunk or (1 if device.platform == "cpu" else 1024)
     print(
-        f"device: {device.platform} {device.device_kind} (jax {jax.__version__}); render chunk {chunk}",
+        f"device: {device.platform} {device.device_kind} (jax {jax.__version__}); "
+        f"render chunk {chunk}",
         flush=True,
     )
     rows = []
@@ -104,7 +105,8 @@ def main(argv=None) -> int:
             break
         rows.append(row)
         print(
-            f"B={b:5d}  physics {row['physics_s']:7.2f} s ({row['env_steps_per_s']:10,.0f} env-steps/s, "
+            f"B={b:5d}  physics {row['physics_s']:7.2f} s "
+            f"({row['env_steps_per_s']:10,.0f} env-steps/s, "
             f"first {row['physics_first_s']:6.1f} s)  render {row['render_s']:7.2f} s "
             f"({row['rendered_frames_per_s']:9,.0f} frames/s, first {row['render_first_s']:6.1f} s)"
             f"  nan={row['nan']}",

@@ -53,8 +53,11 @@ def _flops(stage) -> float:
 
 
 # Bytes per element of the HLO element types a state or batch can have.
-_DTYPE_BYTES = dict(pred=1, s8=1, u8=1, bf16=2, f16=2, s16=2, f32=4, s32=4, u32=4, f64=8, s64=8)
-_COPY = re.compile(r"^\s*(?:ROOT )?%?\S+ = (\w+)\[([\d,]*)\]\S* copy\(", re.M)
+_DTYPE_BYTES = {
+    "pred": 1, "s8": 1, "u8": 1, "bf16": 2, "f16": 2, "s16": 2, "f32": 4, "s32": 4, "u32": 4,
+    "f64": 8, "s64": 8,
+}  # fmt: skip
+_COPY = re.compile(r"^\s*(?:ROOT )?%?\S+ = (\w+)\[([\d,]*)\]\S* copy\(", re.MULTILINE)
 
 
 def _serial_copied_gb(step, states, batch_s, num_seeds: int, scan_steps: int) -> float:
@@ -311,9 +314,9 @@ def main(argv=None) -> int:
             print(f"  done S={num_seeds} {dtype}: {row['step_ms']:.1f} ms/step", flush=True)
 
     header = (
-        f"{'preset':<6} {'loop':<6} {'S':>2} {'dtype':<9} {'B':>3} {'step ms':>9} {'windows/s':>10} "
-        f"{'pipelined':>9} {'GFLOP/win':>10} {'TFLOP/s':>8} {'of peak':>8} {'memory GiB':>17} "
-        f"{'compile s':>9} {'copied GB':>9}"
+        f"{'preset':<6} {'loop':<6} {'S':>2} {'dtype':<9} {'B':>3} {'step ms':>9} "
+        f"{'windows/s':>10} {'pipelined':>9} {'GFLOP/win':>10} {'TFLOP/s':>8} {'of peak':>8} "
+        f"{'memory GiB':>17} {'compile s':>9} {'copied GB':>9}"
     )
     print(header)
     for r in rows:

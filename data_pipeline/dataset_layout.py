@@ -10,8 +10,9 @@ import hashlib
 import os
 import re
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable, NamedTuple
+from typing import NamedTuple
 
 FORMAT_NAME = "vitacphys-dataset"
 FORMAT_VERSION = 1

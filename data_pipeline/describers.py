@@ -34,7 +34,9 @@ PRECONTACT_SHAPE = (fmt.N_PRECONTACT, *fmt.RGB_HW3)  # (5, 90, 160, 3)
 ALLOWED_ATTRS = ("episode_id", "protocol", "embodiment", "trial")
 APPEARANCE_PREFIX = "appearance_"
 # Any column naming a property, a label or simulator truth is refused even under the prefix.
-_FORBIDDEN = re.compile(r"mass|stiff|friction|weight|sim_|label|contact|tactile|force", re.I)
+_FORBIDDEN = re.compile(
+    r"mass|stiff|friction|weight|sim_|label|contact|tactile|force", re.IGNORECASE
+)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import h5py
 import numpy as np
@@ -86,9 +87,14 @@ def check_episode_arrays(arrays: dict[str, Any], file: str) -> list[Problem]:
     if n_frames is not None and n_frames < 1:
         problems.append(Problem(file, "/rgb", "episode has no frames (T=0)"))
     stamps = arrays.get("timestamps")
-    if isinstance(stamps, np.ndarray) and stamps.ndim == 1 and stamps.size > 1:
-        if np.all(np.isfinite(stamps)) and not np.all(np.diff(stamps) > 0):
-            problems.append(Problem(file, "/timestamps", "not strictly increasing"))
+    if (
+        isinstance(stamps, np.ndarray)
+        and stamps.ndim == 1
+        and stamps.size > 1
+        and np.all(np.isfinite(stamps))
+        and not np.all(np.diff(stamps) > 0)
+    ):
+        problems.append(Problem(file, "/timestamps", "not strictly increasing"))
     return problems
 
 
@@ -148,9 +154,12 @@ def check_episode_attrs(attrs: dict[str, Any], file: str, n_frames: int | None) 
     if isinstance(held, (int, float, np.number)) and not (math.isfinite(held) and held >= 0):
         problems.append(Problem(file, "@held_s", f"{held!r}, expected a number >= 0"))
     judged = attrs.get("judged_index")
-    if isinstance(judged, (int, np.integer)) and not isinstance(judged, (bool, np.bool_)):
-        if judged < -1 or (n_frames is not None and judged >= n_frames):
-            problems.append(Problem(file, "@judged_index", f"{judged}, expected -1 <= j < T"))
+    if (
+        isinstance(judged, (int, np.integer))
+        and not isinstance(judged, (bool, np.bool_))
+        and (judged < -1 or (n_frames is not None and judged >= n_frames))
+    ):
+        problems.append(Problem(file, "@judged_index", f"{judged}, expected -1 <= j < T"))
     trial = attrs.get("trial")
     if isinstance(trial, (int, np.integer)) and trial < 0:
         problems.append(Problem(file, "@trial", f"{trial} is negative"))
@@ -158,15 +167,13 @@ def check_episode_attrs(attrs: dict[str, Any], file: str, n_frames: int | None) 
     if isinstance(fps, (int, float, np.number)) and not (math.isfinite(fps) and fps > 0):
         problems.append(Problem(file, "@fps", f"{fps!r}, expected a positive number"))
     contact = attrs.get("contact_index")
-    if isinstance(contact, (int, np.integer)) and n_frames is not None:
-        if not 0 <= contact < n_frames:
-            problems.append(
-                Problem(
-                    file,
-                    "@contact_index",
-                    f"{contact} out of range, expected 0 <= c < T={n_frames}",
-                )
-            )
+    if (
+        isinstance(contact, (int, np.integer))
+        and n_frames is not None
+        and not 0 <= contact < n_frames
+    ):
+        expected = f"{contact} out of range, expected 0 <= c < T={n_frames}"
+        problems.append(Problem(file, "@contact_index", expected))
     return problems
 
 

@@ -49,7 +49,8 @@ class EpisodeWriter:
             if self._pool is not None:
                 self._pool.shutdown(wait=True)
 
-    def __enter__(self) -> EpisodeWriter:
+    # typing.Self would need Python 3.11; the package supports 3.10
+    def __enter__(self) -> EpisodeWriter:  # noqa: PYI034
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -59,5 +60,5 @@ class EpisodeWriter:
         # Already raising: finish what was handed over, but do not mask the original error.
         try:
             self.close()
-        except Exception as second:
+        except Exception as second:  # noqa: BLE001 (any failure is only a note on the first)
             exc.add_note(f"(an episode write failed as well: {second})")

@@ -1,7 +1,7 @@
 """Figures of a dataset: label distributions with the fixed class boundaries (the paper's
 Figure 3) and a contact sheet of episodes (wrist RGB frames beside their tactile maps).
 
-    python -m data_pipeline.figures DIR      # writes DIR/label_distributions.png, DIR/contact_sheet.png
+    python -m data_pipeline.figures DIR   # writes DIR/label_distributions.png and contact_sheet.png
 
 The experiments reuse `plot_label_distributions` for their own datasets.
 """
@@ -16,16 +16,16 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from data_pipeline.dataset_format import (  # noqa: E402
+from data_pipeline.dataset_format import (
     episode_path,
     list_episode_ids,
     read_episode,
     read_objects_table,
 )
-from data_pipeline.ontology import read_ontology  # noqa: E402
+from data_pipeline.ontology import read_ontology
 
 LABEL_FIGURE = "label_distributions.png"
 CONTACT_SHEET = "contact_sheet.png"
@@ -40,7 +40,9 @@ def _atomic_savefig(fig, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def plot_label_distributions(rows: list[dict], ontology, path: str | os.PathLike, title: str = "") -> None:
+def plot_label_distributions(
+    rows: list[dict], ontology, path: str | os.PathLike, title: str = ""
+) -> None:
     """Per-object mass and friction (three classes at the fixed boundaries) and log10 stiffness.
 
     Args:
@@ -56,10 +58,19 @@ def plot_label_distributions(rows: list[dict], ontology, path: str | os.PathLike
     )
     for ax, values, bounds, label, log in panels:
         edges = np.concatenate([[-np.inf], bounds, [np.inf]])
-        bins = np.geomspace(values.min() * 0.9, values.max() * 1.1, 25) if log else np.linspace(values.min() * 0.9, values.max() * 1.05, 25)
+        bins = (
+            np.geomspace(values.min() * 0.9, values.max() * 1.1, 25)
+            if log
+            else np.linspace(values.min() * 0.9, values.max() * 1.05, 25)
+        )
         for k in range(3):
             sel = (values > edges[k]) & (values <= edges[k + 1])
-            ax.hist(values[sel], bins=bins, color=CLASS_COLOURS[k], label=f"{('low', 'medium', 'high')[k]} ({sel.sum()})")
+            ax.hist(
+                values[sel],
+                bins=bins,
+                color=CLASS_COLOURS[k],
+                label=f"{('low', 'medium', 'high')[k]} ({sel.sum()})",
+            )
         for b in bounds:
             ax.axvline(b, color="k", linestyle="--", linewidth=1)
         if log:
@@ -97,8 +108,13 @@ def plot_contact_sheet(episodes: list[dict], path: str | os.PathLike, n_frames: 
       episodes: dicts with rgb `(T, 90, 160, 3)`, tactile `(T, 180, 40)`, contact_index, and a
         `label` string.
     """
-    fig, axes = plt.subplots(len(episodes), 2 * n_frames, figsize=(2.0 * n_frames * 1.25, 1.5 * len(episodes)),
-                             gridspec_kw={"width_ratios": [4, 1] * n_frames}, squeeze=False)
+    fig, axes = plt.subplots(
+        len(episodes),
+        2 * n_frames,
+        figsize=(2.0 * n_frames * 1.25, 1.5 * len(episodes)),
+        gridspec_kw={"width_ratios": [4, 1] * n_frames},
+        squeeze=False,
+    )
     for row, ep in enumerate(episodes):
         c, T = int(ep["contact_index"]), ep["rgb"].shape[0]
         frames = np.linspace(max(c - 2, 0), T - 1, n_frames).round().astype(int)
@@ -121,10 +137,14 @@ def write_figures(dataset_dir: str | os.PathLike, n_sheet: int = 6) -> list[Path
     rows = read_objects_table(dataset_dir)
     ontology = read_ontology(dataset_dir)
     out = [dataset_dir / LABEL_FIGURE, dataset_dir / CONTACT_SHEET]
-    plot_label_distributions(rows, ontology, out[0], title=f"{dataset_dir.name}: {len(rows)} objects")
+    plot_label_distributions(
+        rows, ontology, out[0], title=f"{dataset_dir.name}: {len(rows)} objects"
+    )
     ids = list_episode_ids(dataset_dir)
     if ids:
-        pick = [ids[i] for i in np.linspace(0, len(ids) - 1, min(n_sheet, len(ids))).round().astype(int)]
+        pick = [
+            ids[i] for i in np.linspace(0, len(ids) - 1, min(n_sheet, len(ids))).round().astype(int)
+        ]
         episodes = []
         for eid in pick:
             ep = read_episode(episode_path(dataset_dir, eid))

@@ -4,10 +4,10 @@ For each episode the pairs are `vitacphys_jax.windows.flow_pairs(T, c)`: (i, i+2
 c <= i <= T-3, then (c, c+1). Both modalities are computed with `cv2.calcOpticalFlowFarneback`
 (RGB converted to gray) and stored as float16 pixels per pair (dx, dy).
 
-Tactile flow is computed per 60x40 fingertip pad and the three results are stacked. The pads are
-separate sensors; computed on the stacked 180x40 image, Farneback's polynomial expansion, its
-averaging window and the image pyramid would mix rows of neighbouring pads, so motion of one
-fingertip would appear at the border of the next.
+Tactile flow is computed per 60x40 fingertip pad and the three results are stacked. The
+parameters and the per-pair computation live in `vitacphys_jax.flow` (one copy, shared with the
+streaming predictor of deployment, so that its flow equals this cache's); they are re-exported
+here under their old names.
 
 Layout: `DIR/cache/flow-<key>/<episode_id>.hdf5` with `rgb_flow (P, 90, 160, 2)`,
 `tactile_flow (P, 180, 40, 2)` float16 and `pairs (P, 2)`; the key hashes the flow parameters and
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
 import os
 import sys
@@ -48,69 +47,18 @@ from data_pipeline.dataset_format import (
     temporary_path,
 )
 from data_pipeline.workers import spawn_pool
+from vitacphys_jax.flow import (  # noqa: F401  (re-exported: the cache's names since version 1)
+    DEFAULT_FLOW,
+    FLOW_CACHE_VERSION,
+    PAD_H,
+    FarnebackParams,
+    FlowConfig,
+    farneback,
+    rgb_pair_flow,
+    tactile_pair_flow,
+    to_gray,
+)
 from vitacphys_jax.windows import flow_pairs
-
-FLOW_CACHE_VERSION = 1
-
-
-@dataclasses.dataclass(frozen=True)
-class FarnebackParams:
-    """Arguments of cv2.calcOpticalFlowFarneback (OpenCV's names)."""
-
-    pyr_scale: float = 0.5
-    levels: int = 3
-    winsize: int = 15
-    iterations: int = 3
-    poly_n: int = 5
-    poly_sigma: float = 1.2
-    flags: int = 0
-
-    def __post_init__(self):
-        if not 0 < self.pyr_scale < 1:
-            raise ValueError(f"pyr_scale={self.pyr_scale} must lie in (0, 1)")
-        for name in ("levels", "winsize", "iterations"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}={getattr(self, name)} must be >= 1")
-        if self.poly_n not in (5, 7):
-            raise ValueError(f"poly_n={self.poly_n} must be 5 or 7 (OpenCV supports only these)")
-        if self.poly_sigma <= 0:
-            raise ValueError(f"poly_sigma={self.poly_sigma} must be positive")
-
-
-@dataclasses.dataclass(frozen=True)
-class FlowConfig:
-    """Flow parameters per modality. The tactile pads are 60x40, so they get a shallower pyramid and
-    a smaller window than the 160x90 wrist image (OpenCV's reference values)."""
-
-    rgb: FarnebackParams = FarnebackParams()
-    tactile: FarnebackParams = FarnebackParams(levels=2, winsize=9, poly_sigma=1.1)
-    tactile_per_pad: bool = True
-
-    def key(self) -> str:
-        record = {"version": FLOW_CACHE_VERSION, **dataclasses.asdict(self)}
-        return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:16]
-
-    def to_dict(self) -> dict:
-        return {"version": FLOW_CACHE_VERSION, "key": self.key(), **dataclasses.asdict(self)}
-
-
-DEFAULT_FLOW = FlowConfig()
-
-
-def farneback(prev_HW: np.ndarray, next_HW: np.ndarray, params: FarnebackParams) -> np.ndarray:
-    """`(H, W, 2)` float32 flow from one uint8 gray image to the next."""
-    return cv2.calcOpticalFlowFarneback(
-        prev_HW,
-        next_HW,
-        None,
-        params.pyr_scale,
-        params.levels,
-        params.winsize,
-        params.iterations,
-        params.poly_n,
-        params.poly_sigma,
-        params.flags,
-    )
 
 
 def compute_episode_flow(
@@ -125,20 +73,15 @@ def compute_episode_flow(
       tactile_flow `(P, 180, 40, 2)` float16.
     """
     pairs_P2 = flow_pairs(rgb.shape[0], contact)
-    gray_THW = np.stack([cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY) for frame in rgb])
+    if PAD_HW[0] != PAD_H:
+        raise AssertionError(f"pad height {PAD_HW[0]} of the format, {PAD_H} of the flow")
+    gray_THW = np.stack([to_gray(frame) for frame in rgb])
     rgb_flow = np.zeros((len(pairs_P2), *gray_THW.shape[1:], 2), np.float16)
     tactile_flow = np.zeros((len(pairs_P2), *tactile.shape[1:], 2), np.float16)
-    pad_h = PAD_HW[0]
+    # The per-pair functions are also the streaming predictor's (vitacphys_jax.flow).
     for p, (i, j) in enumerate(pairs_P2):
-        rgb_flow[p] = farneback(gray_THW[i], gray_THW[j], config.rgb)
-        if config.tactile_per_pad:
-            for k in range(tactile.shape[1] // pad_h):
-                rows = slice(k * pad_h, (k + 1) * pad_h)
-                tactile_flow[p, rows] = farneback(
-                    tactile[i, rows], tactile[j, rows], config.tactile
-                )
-        else:
-            tactile_flow[p] = farneback(tactile[i], tactile[j], config.tactile)
+        rgb_flow[p] = rgb_pair_flow(gray_THW[i], gray_THW[j], config)
+        tactile_flow[p] = tactile_pair_flow(tactile[i], tactile[j], config)
     return pairs_P2, rgb_flow, tactile_flow
 
 

@@ -1,7 +1,7 @@
 """Generate a simulated ViTacPhys dataset with the MJX lab.
 
-    python -m data_pipeline.generate --out DIR [--preset default|paper|tiny|robot|robot-default|robot-tiny]
-        [--seed 0]
+    python -m data_pipeline.generate --out DIR
+        [--preset default|paper|tiny|robot|robot-default|robot-tiny] [--seed 0]
 
 Writes DIR in the format of docs/dataset.md: objects.csv with labels from the simulated
 measurement protocols (and the simulator's true values), one HDF5 file per human demonstration
@@ -68,7 +68,13 @@ class Trial:
 
     def key(self, seed: int) -> jax.Array:
         k = jax.random.key(seed)
-        for v in (self.kind, self.object_index, env_lib.PROTOCOLS.index(self.protocol), self.trial, self.attempt):
+        for v in (
+            self.kind,
+            self.object_index,
+            env_lib.PROTOCOLS.index(self.protocol),
+            self.trial,
+            self.attempt,
+        ):
             k = jax.random.fold_in(k, v)
         return k
 
@@ -104,7 +110,9 @@ def _run_batch(embodiment, specs, trials, seed, batch, n_frames):
     """Simulate trials (padded to `batch` with copies of the last one); numpy records."""
     pad = batch - len(trials)
     full = list(trials) + [trials[-1]] * pad
-    keys = jax.random.wrap_key_data(np.stack([np.asarray(jax.random.key_data(t.key(seed))) for t in full]))
+    keys = jax.random.wrap_key_data(
+        np.stack([np.asarray(jax.random.key_data(t.key(seed))) for t in full])
+    )
     objs = [specs[t.object_index] for t in full]
     rec = rollout.simulate(embodiment, objs, [t.protocol for t in full], keys, n_frames)
     return {k: v[: len(trials)] for k, v in rec.items()}, objs[: len(trials)]
@@ -145,14 +153,18 @@ def _outcome(rec: dict, b: int, c: int, spec) -> tuple[bool, bool]:
     rel = (obj - wrist)
     moved = np.linalg.norm(rel[end] - rel[c]) > 0.03
     dropped = bool((lift_w > 0.02 and lift_o < 0.5 * lift_w) or (lift_w > 0.02 and moved))
-    over = bool(spec.deformable and rec["compression_m"][b, c : end + 1].max() * 1000.0 > spec.crush_mm)
+    over = bool(
+        spec.deformable and rec["compression_m"][b, c : end + 1].max() * 1000.0 > spec.crush_mm
+    )
     return dropped, over
 
 
 MEASURE_EMBODIMENT = "human"  # the labels come from the human rig's protocols, for every preset
 
 
-def measure_objects(out: Path, specs, preset, seed, batch, progress, population=None) -> tuple[list[dict], dict]:
+def measure_objects(
+    out: Path, specs, preset, seed, batch, progress, population=None
+) -> tuple[list[dict], dict]:
     """objects.csv rows from the simulated protocols (reused when a complete table exists).
 
     population: the catalogue `specs` are drawn from (default: `specs` itself). Each object's
@@ -174,8 +186,19 @@ def measure_objects(out: Path, specs, preset, seed, batch, progress, population=
     a_3, b_3 = measurement.calibrate_pads(rng, tac_cfg, cfg)
     atomic_write_bytes(
         out / CALIBRATION_FILE,
-        (json.dumps({"pads": ["thumb", "index", "middle"], "a_newton": a_3.tolist(), "b_newton": b_3.tolist(),
-                     "true_a_newton": list(tac_cfg.calib_a), "true_b_newton": list(tac_cfg.calib_b)}, indent=1) + "\n").encode(),
+        (
+            json.dumps(
+                {
+                    "pads": ["thumb", "index", "middle"],
+                    "a_newton": a_3.tolist(),
+                    "b_newton": b_3.tolist(),
+                    "true_a_newton": list(tac_cfg.calib_a),
+                    "true_b_newton": list(tac_cfg.calib_b),
+                },
+                indent=1,
+            )
+            + "\n"
+        ).encode(),
     )
     trials = [Trial(KIND_PINCH, i, "pinch", k) for i in measured for k in range(cfg.n_trials)]
     stiff = np.full((len(population), cfg.n_trials), np.nan)
@@ -183,10 +206,17 @@ def measure_objects(out: Path, specs, preset, seed, batch, progress, population=
     for attempt in range(MAX_ATTEMPTS):
         failed = []
         chunks = list(_chunks(pending, batch))
-        for _, chunk in tqdm(chunks, desc=f"stiffness pinches{' (retry)' if attempt else ''}", disable=not progress, leave=False):
+        for _, chunk in tqdm(
+            chunks,
+            desc=f"stiffness pinches{' (retry)' if attempt else ''}",
+            disable=not progress,
+            leave=False,
+        ):
             rec, _ = _run_batch(MEASURE_EMBODIMENT, population, chunk, seed, batch, preset.n_frames)
             for b, t in enumerate(chunk):
-                trial_rng = np.random.default_rng(np.random.SeedSequence([seed, 13, t.object_index, t.trial, t.attempt]))
+                trial_rng = np.random.default_rng(
+                    np.random.SeedSequence([seed, 13, t.object_index, t.trial, t.attempt])
+                )
                 try:
                     stiff[t.object_index, t.trial] = measurement.stiffness_from_pinch(
                         trial_rng, rec["tactile"][b], rec["separation_m"][b], a_3, b_3, cfg
@@ -199,7 +229,8 @@ def measure_objects(out: Path, specs, preset, seed, batch, progress, population=
     if pending:
         bad = sorted({population[t.object_index].object_id for t in pending})
         raise RuntimeError(f"stiffness pinches failed {MAX_ATTEMPTS} times for {bad}")
-    fric = measurement.friction_trials(rng, np.array([s.friction for s in population]), cfg)[measured]
+    true_friction = np.array([s.friction for s in population])
+    fric = measurement.friction_trials(rng, true_friction, cfg)[measured]
     if not np.all(np.isfinite(fric)):
         bad = [specs[i].object_id for i in np.flatnonzero(~np.isfinite(fric).all(axis=1))]
         raise RuntimeError(f"friction rig: no sliding within the tilt range for {bad}")
@@ -209,7 +240,11 @@ def measure_objects(out: Path, specs, preset, seed, batch, progress, population=
         mass = measurement.scale_readings(obj_rng, spec.mass_kg, cfg)
         rows.append(measurement.object_row(spec, mass, stiff[i], fric[j]))
     write_objects_table(out, rows)
-    return read_objects_table(out), {"reused": False, "calibration_a": a_3.tolist(), "calibration_b": b_3.tolist()}
+    return read_objects_table(out), {
+        "reused": False,
+        "calibration_a": a_3.tolist(),
+        "calibration_b": b_3.tolist(),
+    }
 
 
 def episode_trials(specs, preset) -> list[Trial]:
@@ -234,7 +269,12 @@ def _episode_phase(out: Path, preset, specs, seed: int, batch: int, write_proces
     gpu = on_gpu()
     chunk = preset.render_chunk_gpu if gpu else preset.render_chunk_cpu
     trials = episode_trials(specs, preset)
-    ids = {t: default_episode_id(specs[t.object_index].object_id, t.protocol, t.trial, preset.embodiment) for t in trials}
+    ids = {
+        t: default_episode_id(
+            specs[t.object_index].object_id, t.protocol, t.trial, preset.embodiment
+        )
+        for t in trials
+    }
     counts = {"written": 0, "skipped": 0, "dropped": 0, "over_force": 0, "redrawn": 0}
     physics_s = render_s = write_s = 0.0
     pending = trials
@@ -251,10 +291,16 @@ def _episode_phase(out: Path, preset, specs, seed: int, batch: int, write_proces
                 if not todo:
                     continue
                 ts = time.time()
-                rec, objs = _run_batch(preset.embodiment, specs, chunk_trials, seed, batch, preset.n_frames)
+                rec, objs = _run_batch(
+                    preset.embodiment, specs, chunk_trials, seed, batch, preset.n_frames
+                )
                 onset = np.asarray(contact.detect_onset(rec["tactile"]))
                 physics_s += time.time() - ts
-                keep = [b for b, t in enumerate(chunk_trials) if t in todo and PRE <= onset[b] <= preset.n_frames - POST]
+                keep = [
+                    b
+                    for b, t in enumerate(chunk_trials)
+                    if t in todo and PRE <= onset[b] <= preset.n_frames - POST
+                ]
                 for b, t in enumerate(chunk_trials):
                     if t in todo and b not in keep:
                         redraw.append(dataclasses.replace(t, attempt=t.attempt + 1))
@@ -263,7 +309,9 @@ def _episode_phase(out: Path, preset, specs, seed: int, batch: int, write_proces
                 ts = time.time()
                 frames = np.stack([np.arange(onset[b] - PRE, onset[b] + POST) for b in keep])
                 qpos = np.stack([rec["qpos"][b, frames[i]] for i, b in enumerate(keep)])
-                rgb = render_trials(preset.embodiment, [objs[b] for b in keep], qpos, 8 if not gpu else 64, chunk)
+                rgb = render_trials(
+                    preset.embodiment, [objs[b] for b in keep], qpos, 8 if not gpu else 64, chunk
+                )
                 render_s += time.time() - ts
                 ts = time.time()
                 for i, b in enumerate(keep):
@@ -315,15 +363,34 @@ def _episode_shard(out_dir: str, preset_name: str, seed: int, batch: int, write_
     out = Path(out_dir)
     if compile_cache:
         _use_compile_cache(out)
-    return _episode_phase(out, preset, select_objects(preset, seed), seed, batch, write_processes, shard, n_shards)
+    return _episode_phase(
+        out, preset, select_objects(preset, seed), seed, batch, write_processes, shard, n_shards
+    )
 
 
-def _start_shards(out: Path, preset, seed: int, batch: int, write_processes: int, compile_cache: bool,
-                  processes: int):
+def _start_shards(
+    out: Path,
+    preset,
+    seed: int,
+    batch: int,
+    write_processes: int,
+    compile_cache: bool,
+    processes: int,
+):
     """(pool, futures): `processes` spawned workers, each on one shard of the episode phase."""
     pool = spawn_pool(processes)
     futures = [
-        pool.submit(_episode_shard, str(out), preset.name, seed, batch, write_processes, compile_cache, i, processes)
+        pool.submit(
+            _episode_shard,
+            str(out),
+            preset.name,
+            seed,
+            batch,
+            write_processes,
+            compile_cache,
+            i,
+            processes,
+        )
         for i in range(processes)
     ]
     return pool, futures
@@ -347,9 +414,18 @@ def _use_compile_cache(out: Path) -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
-def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | None = None, progress: bool = True,
-             write_figs: bool = True, compile_cache: bool = True, write_processes: int | None = None,
-             sim_processes: int = 1, measure_alongside: bool = False) -> dict:
+def generate(
+    out_dir,
+    preset_name: str = "default",
+    seed: int = 0,
+    batch: int | None = None,
+    progress: bool = True,
+    write_figs: bool = True,
+    compile_cache: bool = True,
+    write_processes: int | None = None,
+    sim_processes: int = 1,
+    measure_alongside: bool = False,
+) -> dict:
     """Generate (or resume) a dataset in `out_dir`; returns a summary dict.
 
     write_processes: worker processes compressing and writing the episode files while the next
@@ -375,12 +451,22 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
     if preset.embodiment == "robot":
         # The teleoperator acts on the measured labels: measure first, then simulate, here.
         if sim_processes > 1 or measure_alongside:
-            raise ValueError(f"preset {preset.name}: robot presets run in one process "
-                             "(no --sim-processes or --measure-alongside)")
+            raise ValueError(
+                f"preset {preset.name}: robot presets run in one process "
+                "(no --sim-processes or --measure-alongside)"
+            )
         from data_pipeline import robot_episodes
 
-        return robot_episodes.generate(out_dir, preset, seed, batch, progress=progress, write_figs=write_figs,
-                                       compile_cache=compile_cache, write_processes=write_processes)
+        return robot_episodes.generate(
+            out_dir,
+            preset,
+            seed,
+            batch,
+            progress=progress,
+            write_figs=write_figs,
+            compile_cache=compile_cache,
+            write_processes=write_processes,
+        )
     out = Path(out_dir)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     if compile_cache:
@@ -389,10 +475,18 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
     specs = select_objects(preset, seed)
     n_episodes = len(specs) * len(preset.protocols) * preset.trials_per_protocol
     batch = batch or choose_batch(
-        [len(specs) * preset.measurement_trials, n_episodes], preset.batch_gpu if gpu else preset.batch_cpu
+        [len(specs) * preset.measurement_trials, n_episodes],
+        preset.batch_gpu if gpu else preset.batch_cpu,
     )
-    summary = {"preset": preset.name, "seed": seed, "device": jax.devices()[0].device_kind, "objects": len(specs),
-               "batch": batch, "sim_processes": sim_processes, "episodes": n_episodes}
+    summary = {
+        "preset": preset.name,
+        "seed": seed,
+        "device": jax.devices()[0].device_kind,
+        "objects": len(specs),
+        "batch": batch,
+        "sim_processes": sim_processes,
+        "episodes": n_episodes,
+    }
     t0 = time.time()
     pool = None
     try:
@@ -417,7 +511,9 @@ def generate(out_dir, preset_name: str = "default", seed: int = 0, batch: int | 
             counts = _wait_shards(out, futures, summary["episodes"], progress)
         else:
             with tqdm(total=summary["episodes"], desc="episodes", disable=not progress) as bar:
-                counts = _episode_phase(out, preset, specs, seed, batch, write_processes, on_episodes=bar.update)
+                counts = _episode_phase(
+                    out, preset, specs, seed, batch, write_processes, on_episodes=bar.update
+                )
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
@@ -438,7 +534,10 @@ def finish_dataset(out: Path, summary: dict, t0: float, write_figs: bool) -> dic
 
 def print_summary(summary: dict, console: Console | None = None) -> None:
     console = console or Console()
-    table = Table(title=f"simulated dataset ({summary['preset']}, seed {summary['seed']}, {summary['device']})")
+    table = Table(
+        title=f"simulated dataset ({summary['preset']}, seed {summary['seed']}, "
+        f"{summary['device']})"
+    )
     summed = " (summed over processes)" if summary.get("sim_processes", 1) > 1 else ""
     table.add_column("quantity")
     table.add_column("value", justify="right")
@@ -452,7 +551,10 @@ def print_summary(summary: dict, console: Console | None = None) -> None:
         ("re-drawn (onset outside span)", summary["redrawn"]),
         ("not placed", summary["unplaced"]),
         ("simulating processes", summary.get("sim_processes", 1)),
-        ("measurement time (s)", f"{summary['measure_s']:.1f}" + (" (reused)" if summary["measurements_reused"] else "")),
+        (
+            "measurement time (s)",
+            f"{summary['measure_s']:.1f}" + (" (reused)" if summary["measurements_reused"] else ""),
+        ),
         (f"physics time (s){summed}", f"{summary['physics_s']:.1f}"),
         (f"render time (s){summed}", f"{summary['render_s']:.1f}"),
         (f"write time (s){summed}", f"{summary['write_s']:.1f}"),
@@ -474,23 +576,40 @@ def print_summary(summary: dict, console: Console | None = None) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="Generate a simulated ViTacPhys dataset with the MJX lab.")
-    parser.add_argument("--out", required=True, help="dataset folder to write (resumed if it exists)")
+    parser = argparse.ArgumentParser(
+        description="Generate a simulated ViTacPhys dataset with the MJX lab."
+    )
+    parser.add_argument(
+        "--out", required=True, help="dataset folder to write (resumed if it exists)"
+    )
     parser.add_argument("--preset", default="default", choices=sorted(presets.PRESETS))
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--batch", type=int, default=None, help="trials per physics batch (default: preset)")
+    parser.add_argument(
+        "--batch", type=int, default=None, help="trials per physics batch (default: preset)"
+    )
     parser.add_argument("--no-figures", action="store_true")
-    parser.add_argument("--no-compile-cache", action="store_true", help="do not keep compiled XLA programs in DIR/cache/xla")
+    parser.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help="do not keep compiled XLA programs in DIR/cache/xla",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--write-processes", type=int, default=None,
                         help="processes writing episode files while simulation goes on (0: inline; "
                         "default: half the cores up to 8, none below 6 cores)")
-    parser.add_argument("--sim-processes", type=int, default=1,
-                        help="processes simulating episodes side by side, CPU backend only (default 1); "
-                        "the files are the same as with one")
-    parser.add_argument("--measure-alongside", action="store_true",
-                        help="with one simulating process too, simulate in a worker while this process "
-                        "measures, if a core is left over (CPU backend only; the same files)")
+    parser.add_argument(
+        "--sim-processes",
+        type=int,
+        default=1,
+        help="processes simulating episodes side by side, CPU backend only (default 1); "
+        "the files are the same as with one",
+    )
+    parser.add_argument(
+        "--measure-alongside",
+        action="store_true",
+        help="with one simulating process too, simulate in a worker while this process "
+        "measures, if a core is left over (CPU backend only; the same files)",
+    )
     args = parser.parse_args(argv)
     if args.sim_processes < 1:
         parser.error(f"--sim-processes must be >= 1, got {args.sim_processes}")

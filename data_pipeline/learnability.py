@@ -204,7 +204,8 @@ def heldout_accuracy(
 def heldout_stiffness(
     X: np.ndarray | None, stiffness: np.ndarray, groups: np.ndarray, folds: int = 5, seed: int = 0
 ) -> dict[str, float]:
-    """Held-out-object stiffness regression: ridge on standardised `X` `(E, F)` predicting log stiffness.
+    """Held-out-object stiffness regression: ridge on standardised `X` `(E, F)` predicting log
+    stiffness.
 
     `X=None` predicts each test fold with the training folds' mean log stiffness. Returns the
     Pearson r between true and predicted log stiffness and the MAPE (percent) in N/mm over all
@@ -376,7 +377,9 @@ def probe(dataset_dir: str | Path, folds: int = 5, windows: bool = False) -> dic
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        description="Held-out-object learnability probe (tactile vs appearance; classes and stiffness)."
+        description=(
+            "Held-out-object learnability probe (tactile vs appearance; classes and stiffness)."
+        )
     )
     parser.add_argument("dataset")
     parser.add_argument("--folds", type=int, default=5)
@@ -413,7 +416,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'label':10s} {'tactile':>8s} {'appearance':>11s} {'majority':>9s}")
     for name in ("mass", "friction"):
         print(
-            f"{name:10s} {r[name + '_tactile']:8.3f} {r[name + '_appearance']:11.3f} {r[name + '_majority']:9.3f}"
+            f"{name:10s} {r[name + '_tactile']:8.3f} {r[name + '_appearance']:11.3f} "
+            f"{r[name + '_majority']:9.3f}"
         )
     print(f"\n{'stiffness':10s} {'tactile':>8s} {'appearance':>11s} {'constant':>9s}")
     for metric, label in (("pearson_r_log", "r (log)"), ("mape", "MAPE %")):

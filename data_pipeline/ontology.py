@@ -91,17 +91,20 @@ def read_ontology(dataset_dir: str | os.PathLike, *, check_objects: bool = True)
                 )
             ]
         )
-    if check_objects and (dataset_dir / OBJECTS_FILE).is_file():
-        if record.get("objects_sha256") != sha256_file(dataset_dir / OBJECTS_FILE):
-            raise DatasetError(
-                [
-                    Problem(
-                        ONTOLOGY_FILE,
-                        "objects_sha256",
-                        "fitted on a different objects.csv (refit deliberately with --refit)",
-                    )
-                ]
-            )
+    if (
+        check_objects
+        and (dataset_dir / OBJECTS_FILE).is_file()
+        and record.get("objects_sha256") != sha256_file(dataset_dir / OBJECTS_FILE)
+    ):
+        raise DatasetError(
+            [
+                Problem(
+                    ONTOLOGY_FILE,
+                    "objects_sha256",
+                    "fitted on a different objects.csv (refit deliberately with --refit)",
+                )
+            ]
+        )
     return ontology
 
 

@@ -1,4 +1,4 @@
-"""Robot teleoperation episodes of the simulated lab (the `robot*` presets of `data_pipeline.generate`).
+"""Robot teleoperation episodes of the simulated lab (`data_pipeline.generate`'s `robot*` presets).
 
     python -m data_pipeline.generate --out DIR --preset robot|robot-default|robot-tiny [--seed 0]
 
@@ -123,13 +123,19 @@ def _episode_phase(out: Path, preset, specs, beliefs, index, seed, batch, write_
                 onset = np.asarray(contact.detect_onset(rec["tactile"]))
                 verdict = verdicts(rec, objs, cfg.env_config.outcome)
                 physics_s += time.time() - ts
-                keep = [b for b, t in enumerate(chunk_trials) if t in todo and PRE <= onset[b] <= MAX_ONSET]
+                keep = [
+                    b
+                    for b, t in enumerate(chunk_trials)
+                    if t in todo and PRE <= onset[b] <= MAX_ONSET
+                ]
                 redraw += [dataclasses.replace(t, attempt=t.attempt + 1)
                            for b, t in enumerate(chunk_trials) if t in todo and b not in keep]
                 for g in range(0, len(keep), group):
                     part = keep[g : g + group]
                     ts = time.time()
-                    rgb = render_trials("robot", [objs[b] for b in part], rec["qpos"][part], group, chunk)
+                    rgb = render_trials(
+                        "robot", [objs[b] for b in part], rec["qpos"][part], group, chunk
+                    )
                     render_s += time.time() - ts
                     ts = time.time()
                     for i, b in enumerate(part):
@@ -205,7 +211,9 @@ def generate(out_dir, preset, seed: int = 0, batch: int | None = None, progress:
                "objects": len(specs), "batch": batch, "sim_processes": 1, "episodes": n_episodes,
                "hold_s": preset.hold_s, "frames_per_episode": teleop.trial_frames(preset.hold_s)}
     t0 = time.time()
-    rows, info = measure_objects(out, specs, preset, seed, measure_batch, progress, population=population)
+    rows, info = measure_objects(
+        out, specs, preset, seed, measure_batch, progress, population=population
+    )
     summary["measure_s"] = time.time() - t0
     summary["measurements_reused"] = info["reused"]
     write_ontology(out)

@@ -165,7 +165,7 @@ class SceneDescriber:
     def describe(self, view: PreContactView) -> str:
         seed = int.from_bytes(hashlib.sha256(view.episode_id.encode()).digest()[:8], "little")
         rng = np.random.default_rng(seed)
-        pick = lambda options: options[int(rng.integers(len(options)))]  # noqa: E731
+        pick = lambda options: options[int(rng.integers(len(options)))]
         a = view.appearance
         category = view.category.replace("_", " ")
         shape = str(a.get("appearance_shape", "")).strip().lower()

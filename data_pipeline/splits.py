@@ -29,12 +29,13 @@ before any random choice, so the row order of objects.csv does not matter.
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 OBJECT_CV = "object_cv"
-# object_cv last: a protocol's index seeds its random stream, so the others' splits stay as they were
+# object_cv last: a protocol's index seeds its random stream, so the others' splits stay as they
+# were
 SPLIT_PROTOCOLS = ("in_distribution", "held_out_object", "one_shot", OBJECT_CV)
 # Table V's protocol splits robot datasets by episode source (`transfer_split`), not by make_split;
 # last, for the same reason as object_cv.
@@ -165,7 +166,7 @@ def held_out_object_split(objects, episode_object_ids, seed: int, ood: str = "ex
     rng = _rng("held_out_object", seed)
     train, val, test = [], [], []
     for category in sorted(by_category):
-        n_train, n_val, n_test = allocations[category]
+        _, n_val, n_test = allocations[category]  # training takes the rest
         ids = by_category[category]
         shuffled = [ids[i] for i in rng.permutation(len(ids))]
         test += shuffled[:n_test]
@@ -197,8 +198,8 @@ def in_distribution_split(objects, episode_object_ids, seed: int, ood: str = "ex
     by_category, ood_ids, episode_objects = _prepare(objects, episode_object_ids, ood)
     pool = _episodes_of(episode_objects, [o for ids in by_category.values() for o in ids])
     n = pool.size
-    n_val = int(round(RATIO[1] * n))
-    n_test = int(round(RATIO[2] * n))
+    n_val = round(RATIO[1] * n)
+    n_test = round(RATIO[2] * n)
     if n >= 3:
         n_val, n_test = max(n_val, 1), max(n_test, 1)
     shuffled = _rng("in_distribution", seed).permutation(pool)

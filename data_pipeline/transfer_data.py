@@ -25,12 +25,12 @@
   the rendered pads off the contact the tactile maps record). The tactile stream is the human
   trial's. `embodiment = human-robot-style`, attribute `source_episode_id` = the human episode.
 
-objects.csv (the robot objects' rows) and ontology.json are the human dataset's, so that the class boundaries and labels
-are the pretrained model's; ROBOT_DIR's objects must be the same catalogue's (equal true values,
-checked). Its own measured labels, on which the teleoperator acted, are not used: they differ
-from the human dataset's by the physics batching of the stiffness pinches (up to about 15 % on
-one object of robot-default, under 1 % on most). Writes are atomic and a rerun
-keeps finished episodes.
+objects.csv (the robot objects' rows) and ontology.json are the human dataset's, so that the
+class boundaries and labels are the pretrained model's; ROBOT_DIR's objects must be the same
+catalogue's (equal true values, checked). Its own measured labels, on which the teleoperator
+acted, are not used: they differ from the human dataset's by the physics batching of the
+stiffness pinches (up to about 15 % on one object of robot-default, under 1 % on most). Writes are
+atomic and a rerun keeps finished episodes.
 """
 
 from __future__ import annotations
@@ -141,8 +141,15 @@ def clip_teleoperation(robot_dir: Path, out: Path, writer: EpisodeWriter) -> int
         ep = read_episode(episode_path(robot_dir, eid))
         attrs = ep["attrs"]
         if attrs["embodiment"] != "robot":
-            raise DatasetError([Problem(f"episodes/{eid}.hdf5", "@embodiment",
-                                        f"{attrs['embodiment']!r}, expected 'robot' in {robot_dir}")])
+            raise DatasetError(
+                [
+                    Problem(
+                        f"episodes/{eid}.hdf5",
+                        "@embodiment",
+                        f"{attrs['embodiment']!r}, expected 'robot' in {robot_dir}",
+                    )
+                ]
+            )
         c = int(attrs["contact_index"])
         if c < PRE or c + POST > ep["tactile"].shape[0]:
             raise DatasetError([Problem(f"episodes/{eid}.hdf5", "@contact_index",
@@ -292,7 +299,9 @@ def main(argv: list[str] | None = None) -> int:
     except (DatasetError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
-    print(" ".join(f"{k}={v:.1f}" if isinstance(v, float) else f"{k}={v}" for k, v in counts.items()))
+    print(
+        " ".join(f"{k}={v:.1f}" if isinstance(v, float) else f"{k}={v}" for k, v in counts.items())
+    )
     return 0
 
 

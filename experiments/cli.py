@@ -31,11 +31,12 @@ from vitacphys_jax.config import (
 )
 
 PUBLIC_PRESETS = ("paper", "cpu")
-TEST_PRESETS = ("tiny",)  # accepted, not advertised: for the test-suite's end-to-end runs
+# tiny: for the tests' end-to-end runs and the README's smoke run, not for results
+TEST_PRESETS = ("tiny",)
 # Steps per device call. 1 for the real presets: on the CPU a step inside a lax.scan ran twice as
 # long as the same step alone, and on one GPU single steps issued back to back (as the training
-# loop issues them) beat 16 scanned ones (BENCHMARKS.md, "Scanned steps on the CPU" and "Steps
-# issued back to back"). The tiny preset keeps 2 so that the tests run the scanned path.
+# loop issues them) beat 16 scanned ones (docs/benchmarks-history.md, "Scanned steps on the CPU"
+# and "Steps issued back to back"). The tiny preset keeps 2 so that the tests run the scanned path.
 DEFAULT_SCAN_STEPS = {"paper": 1, "cpu": 1, "tiny": 2}
 DEFAULT_EVAL_BATCH = {"paper": 128, "cpu": 64, "tiny": 8}
 # Seconds between end-of-epoch checkpoints (None: every epoch). A paper-preset state of 3 seeds is
@@ -47,7 +48,8 @@ INCOMPLETE_EXIT_CODE = 3  # the run stopped early (time budget); `--resume` cont
 
 @dataclasses.dataclass(frozen=True)
 class ScriptSpec:
-    """What a script fixes: its default output name, whether it owns rows, which options it refuses."""
+    """What a script fixes: its default output name, whether it owns rows, which options it
+    refuses."""
 
     name: str
     description: str
@@ -235,7 +237,9 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
         "--ablation",
         choices=ALL_ABLATIONS,
         default=None,
-        help="input-modality ablation (rows of Table III, and the diagnosis ladder's tactile rungs)",
+        help=(
+            "input-modality ablation (rows of Table III, and the diagnosis ladder's tactile rungs)"
+        ),
     )
     model.add_argument(
         "--loss",

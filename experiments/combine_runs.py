@@ -229,8 +229,10 @@ def table_markdown(results: dict) -> str:
     return "\n".join(
         [
             *table_head(results["title"], results["script"], results["rows"]),
-            f"Combined by `{results['command']}` from runs of {results['preset']} preset rows "
-            f"on the dataset {ds['dir']} (manifest sha256 {ds['manifest_sha256'][:12]}):",
+            (
+                f"Combined by `{results['command']}` from runs of {results['preset']} preset rows "
+                f"on the dataset {ds['dir']} (manifest sha256 {ds['manifest_sha256'][:12]}):"
+            ),
             "",
             *tables.source_lines(results),
             "",

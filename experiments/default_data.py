@@ -41,7 +41,7 @@ def default_dataset_dir() -> Path:
     return cache_root() / "datasets" / SIM_DEFAULT
 
 
-def _generate(partial: Path, progress: bool) -> None:
+def _generate(partial: Path, preset: str, progress: bool) -> None:
     from data_pipeline import generate
 
     # compile_cache=False: the generator would point JAX's compilation cache into the folder
@@ -49,25 +49,40 @@ def _generate(partial: Path, progress: bool) -> None:
     # One simulating process, in a worker while this process measures the labels (the episodes do
     # not depend on them): same files, about 90 s less on 2 cores. Two simulating processes cost
     # more in their own compilation than this preset's few physics batches gain (BENCHMARKS.md,
-    # "The CPU generator in several processes").
+    # "The CPU generator in several processes"). Robot presets measure first (the teleoperator
+    # acts on the measured labels), so they run in one process.
     generate.generate(
-        partial, "default", progress=progress, compile_cache=False, measure_alongside=True
+        partial,
+        preset,
+        progress=progress,
+        compile_cache=False,
+        measure_alongside=not preset.startswith("robot"),
     )
 
 
-def ensure_default_dataset(progress: bool = True, log=print) -> tuple[Path, str, bool]:
-    """(folder, kind, generated_now): the default dataset, generated first if it is missing."""
-    target = default_dataset_dir()
-    kind = "sim-default"
+def ensure_dataset(
+    name: str, preset: str, progress: bool = True, log=print
+) -> tuple[Path, str, bool]:
+    """(folder, kind, generated_now): `cache_root()/datasets/<name>`, generated with the
+    simulated lab's `preset` first if it is missing (into a hidden partial folder, renamed when
+    complete)."""
+    target = cache_root() / "datasets" / name
+    kind = f"sim-{preset}"
     if (target / "manifest.json").exists():
         return target, kind, False
     target.parent.mkdir(parents=True, exist_ok=True)
     partial = target.parent / f".{target.name}.partial"
-    log(f"generating the default dataset ({kind}) into {target} (once; reused afterwards)")
-    _generate(partial, progress)
+    log(f"generating the {preset} dataset into {target} (once; reused afterwards)")
+    _generate(partial, preset, progress)
     if not (partial / "ontology.json").exists():
         from data_pipeline.ontology import write_ontology
 
         write_ontology(partial)
     os.replace(partial, target)
     return target, kind, True
+
+
+def ensure_default_dataset(progress: bool = True, log=print) -> tuple[Path, str, bool]:
+    """(folder, kind, generated_now): the default dataset, generated first if it is missing."""
+    folder, _, generated = ensure_dataset(SIM_DEFAULT, "default", progress, log)
+    return folder, "sim-default", generated

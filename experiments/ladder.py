@@ -6,10 +6,11 @@ Rungs (experiments.variants.LADDER_ROWS), simplest first: tactile content; + tac
 + text; tactile + visual streams (no text); the full model. Each trains 3 seeds on the
 held-out-object splits as heldout.py does (same options, same recipe; `--set` changes every rung
 alike; `--cv-folds K` runs every rung and the probes under the object-level cross-validation
-instead, every object tested once per seed). Then the linear probes of `data_pipeline.learnability` are fitted and scored on the same
-splits (tactile summaries, appearance columns, majority class), and the table prints every rung
-beside the tactile probe, with the first rung that falls below it on each metric. Outputs:
-runs/ladder/ (results.json gains "probe").
+instead, every object tested once per seed). Then the linear probes of
+`data_pipeline.learnability` are fitted and scored on the same splits (tactile summaries,
+appearance columns, majority class), and the table prints every rung beside the tactile probe,
+with the first rung that falls below it on each metric. Outputs: runs/ladder/ (results.json gains
+"probe").
 """
 
 from __future__ import annotations

@@ -97,6 +97,8 @@ def ladder_markdown(results: Mapping) -> str:
     out.append("")
     labels = {r["key"]: r["label"] for r in rows}
     for m, key in first_below(rows, tactile).items():
-        where = f"first below the probe at **{labels[key]}**" if key else "every rung beats the probe"
+        where = (
+            f"first below the probe at **{labels[key]}**" if key else "every rung beats the probe"
+        )
         out.append(f"- {m}: {where}")
     return "\n".join(out)

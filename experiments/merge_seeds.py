@@ -61,7 +61,9 @@ def _check_same_training(runs, records) -> None:
         if config["script"] != config0["script"]:
             raise MergeError(f"{run}: a run of {config['script']}.py, not {config0['script']}.py")
         options = {k: v for k, v in config["options"].items() if k not in _SEED_OPTIONS}
-        differ = sorted(k for k in options0.keys() | options.keys() if options0.get(k) != options.get(k))
+        differ = sorted(
+            k for k in options0.keys() | options.keys() if options0.get(k) != options.get(k)
+        )
         if differ:
             raise MergeError(f"{run}: options differ from {run0}'s: {', '.join(differ)}")
         if _seed_argv(config["argv"]) != _seed_argv(config0["argv"]):
@@ -153,7 +155,9 @@ def merge(runs: list[Path], out: Path, argv: list[str] = (), overwrite: bool = F
         "argv": list(argv),
         "options": options,
         "seeds": seeds,
-        "rows": {r["key"]: {**config0["rows"][r["key"]], "fingerprint": r["fingerprint"]} for r in rows},
+        "rows": {
+            r["key"]: {**config0["rows"][r["key"]], "fingerprint": r["fingerprint"]} for r in rows
+        },
         "merged_from": sources,
     }
     write_json(out / "config.json", config)
@@ -198,7 +202,9 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m experiments.merge_seeds",
         description="Gather the seeds of one run, trained as separate runs, into one run folder.",
     )
-    parser.add_argument("runs", nargs="+", type=Path, help="finished runs of one script, one per seed group")
+    parser.add_argument(
+        "runs", nargs="+", type=Path, help="finished runs of one script, one per seed group"
+    )
     parser.add_argument("--out", required=True, type=Path, help="the merged run folder")
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it holds a run")
     args = parser.parse_args(argv)

@@ -92,7 +92,11 @@ class RowPlan:
 
 
 def _paper_dict(ref) -> dict | None:
-    return None if ref is None else {"table": ref.table, "label": ref.label, "mean": ref.mean, "std": ref.std}
+    return (
+        None
+        if ref is None
+        else {"table": ref.table, "label": ref.label, "mean": ref.mean, "std": ref.std}
+    )
 
 
 def _paper_for(variant: Variant, model: ModelConfig, train: TrainConfig) -> dict | None:

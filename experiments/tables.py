@@ -81,18 +81,22 @@ def cell(mean, std, decimals: int, mark: str | None) -> str:
     return text
 
 
-def markdown_table(lines: Sequence[TableLine], first_header: str = "Setting") -> str:
-    """A markdown table of every column; marks ranked within "ours" and within "paper" lines."""
+def markdown_table(
+    lines: Sequence[TableLine], first_header: str = "Setting", columns: Sequence[str] | None = None
+) -> str:
+    """A markdown table of every column (or of `columns`, keys of COLUMNS, in table order); marks
+    ranked within "ours" and within "paper" lines."""
     marks: list[dict] = [{} for _ in lines]
     for source in ("ours", "paper"):
         idx = [i for i, ln in enumerate(lines) if ln.source == source]
         for i, m in zip(idx, rank_marks([lines[i] for i in idx])):
             marks[i] = m
-    header = "| " + " | ".join([first_header] + [c[1] for c in COLUMNS]) + " |"
-    rule = "|" + "|".join(["---"] + ["---:"] * len(COLUMNS)) + "|"
+    shown = [c for c in COLUMNS if columns is None or c[0] in columns]
+    header = "| " + " | ".join([first_header] + [c[1] for c in shown]) + " |"
+    rule = "|" + "|".join(["---"] + ["---:"] * len(shown)) + "|"
     body = []
     for ln, m in zip(lines, marks):
-        cells = [cell(ln.mean.get(k), ln.std.get(k), d, m.get(k)) for k, _, _, d in COLUMNS]
+        cells = [cell(ln.mean.get(k), ln.std.get(k), d, m.get(k)) for k, _, _, d in shown]
         body.append("| " + " | ".join([ln.label] + cells) + " |")
     return "\n".join([header, rule, *body])
 

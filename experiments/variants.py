@@ -3,7 +3,8 @@
 A `Variant` is one row of a table: a protocol, and changes to the ModelConfig / TrainConfig. The
 row lists here are the paper's (Table II: three protocols; Table III: eight input-modality rows on
 held-out objects; Table IV: four loss rows on held-out objects), in the paper's order, and the
-diagnosis ladder's (experiments/ladder.py): the tactile modality alone, then one input more per rung.
+diagnosis ladder's (experiments/ladder.py): the tactile modality alone, then one input more per
+rung.
 """
 
 from __future__ import annotations

@@ -9,8 +9,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-from ablation_cost import cost, main  # noqa: E402
-from train_step import setup  # noqa: E402
+from ablation_cost import cost, main
+from train_step import setup
 
 
 def _host(x) -> np.ndarray:

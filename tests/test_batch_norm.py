@@ -10,7 +10,7 @@ from vitacphys_jax import batch_norm
 
 
 def _layers(dtype):
-    kw = dict(momentum=0.9, epsilon=1e-5, dtype=dtype)
+    kw = {"momentum": 0.9, "epsilon": 1e-5, "dtype": dtype}
     return nn.BatchNorm(use_running_average=False, **kw), batch_norm.BatchNorm(False, **kw)
 
 
@@ -49,7 +49,7 @@ def test_gradients_and_statistics_equal_flax_batch_norm():
         assert jax.tree.structure(new.init(jax.random.key(0), x)) == jax.tree.structure(variables)
         params = {"scale": jnp.linspace(0.5, 2.0, 8), "bias": jnp.linspace(-1.0, 1.0, 8)}
 
-        def loss(layer, p, x):
+        def loss(layer, p, x, variables=variables, dtype=dtype, w=w):
             y, st = layer.apply({**variables, "params": p}, x, mutable=["batch_stats"])
             assert y.dtype == dtype
             return jnp.sum(nn.relu(y).astype(jnp.float32) * w), st

@@ -163,7 +163,10 @@ def test_view_holds_no_label_contact_or_identity(dataset):
 
 def test_view_refuses_forbidden_fields_and_wrong_frames():
     ok = np.zeros((5, 90, 160, 3), np.uint8)
-    base = dict(episode_id="e", category="cups", protocol="vertical", embodiment="human", trial=0)
+    base = {
+        "episode_id": "e", "category": "cups", "protocol": "vertical", "embodiment": "human",
+        "trial": 0,
+    }  # fmt: skip
     for key in ("mass_g_mean", "appearance_mass_hint", "appearance_sim_friction", "sim_mass_g"):
         with pytest.raises(ValueError, match=key):
             PreContactView(**base, frames=ok, appearance={key: 1.0})

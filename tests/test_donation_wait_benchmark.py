@@ -6,7 +6,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-import donation_wait  # noqa: E402
+import donation_wait
 
 
 def test_runs_and_reports_a_donating_and_a_plain_writer(tmp_path, capsys):

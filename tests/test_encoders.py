@@ -146,7 +146,7 @@ def test_speed_settings_compute_the_same_encoder():
     rng = np.random.default_rng(5)
     frames = jnp.asarray(rng.integers(0, 256, size=(2, 15, 180, 40, 1)), jnp.uint8)
     flow = jnp.asarray(rng.normal(size=(2, 14, 180, 40, 2)), jnp.float32)
-    sizes = dict(widths=(4, 8), blocks=(1, 1), stream_dim=6, model_dim=5, downscale=5)
+    sizes = {"widths": (4, 8), "blocks": (1, 1), "stream_dim": 6, "model_dim": 5, "downscale": 5}
     plain = ModalityEncoder(True, True, **sizes)
     fast = ModalityEncoder(
         True,

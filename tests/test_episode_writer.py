@@ -49,10 +49,9 @@ def test_a_bad_episode_fails_in_the_caller_with_the_validators_problems(tmp_path
     good_id, good = _episode(0)
     bad_id, bad = _episode(1)
     bad["tactile"] = bad["tactile"][:, :, :7]  # wrong width
-    with pytest.raises(DatasetError) as info:
-        with EpisodeWriter(2) as writer:
-            writer.submit(F.episode_path(tmp_path, good_id), **good)
-            writer.submit(F.episode_path(tmp_path, bad_id), **bad)
+    with pytest.raises(DatasetError) as info, EpisodeWriter(2) as writer:
+        writer.submit(F.episode_path(tmp_path, good_id), **good)
+        writer.submit(F.episode_path(tmp_path, bad_id), **bad)
     assert [p.field for p in info.value.problems] == ["/tactile"]
     assert f"{bad_id}.hdf5" in str(info.value)
     assert F.episode_path(tmp_path, good_id).exists()  # handed over before the error: written

@@ -298,7 +298,12 @@ def test_table2_runs_the_three_protocols(table2_run, tmp_path):
     argv = [str(out), str(tmp_path / "never_run"), "--out", str(target), "--notes", str(notes)]
     assert results_md.main(argv) == 0
     text = target.read_text()
-    assert text.rstrip().endswith("The paper-scale runs.")
+    # the notes explain the findings: after them, before the runs' own sections
+    findings, notes, runs = (
+        text.index(s) for s in ("## The paper's findings", "The paper-scale runs.", "\n# Runs\n")
+    )
+    assert findings < notes < runs
+    assert text.index("## Summary") < findings
     one_shot_acc = results["rows"][2]["mean"]["mass_acc"]
     assert f"{one_shot_acc:.3f}" in text and "never_run: no results.json" in text
     assert "held-out objects are harder than in-distribution episodes" in text
@@ -681,7 +686,7 @@ def test_default_dataset_is_generated_once_atomically(tmp_path, monkeypatch):
     monkeypatch.setenv("VITACPHYS_CACHE", str(tmp_path / "cache"))
     calls = []
 
-    def fake_generate(partial, progress):
+    def fake_generate(partial, preset, progress):
         calls.append(partial)
         write_synthetic_dataset(partial, PRESETS["tiny"])
 
@@ -738,7 +743,9 @@ def test_text_source_follows_the_encoders_content_not_its_folder(tmp_path):
 
 # Per object: vertical trials 0-3 are teleoperation (trial 0 flagged as a failure), shaking trial
 # 1 a robot-style demonstration, and shaking trials 0, 2, 3 stay human (matched-action) ones.
-TRANSFER_ROLES = {("vertical", k): "robot" for k in range(4)} | {("shaking", 1): "human-robot-style"}
+TRANSFER_ROLES = {("vertical", k): "robot" for k in range(4)} | {
+    ("shaking", 1): "human-robot-style"
+}
 
 
 @pytest.fixture(scope="module")
@@ -803,7 +810,10 @@ def test_table5_tests_each_training_on_id_and_ood_episodes(table5_run):
 
 
 def test_fine_tuning_needs_a_run_with_an_in_distribution_row(table5_run, held, tmp_path):
-    for pretrained, message in ((tmp_path, "not a run folder"), (held["out"], "without an 'in_distribution' row")):
+    for pretrained, message in (
+        (tmp_path, "not a run folder"),
+        (held["out"], "without an 'in_distribution' row"),
+    ):
         argv = common(table5_run["data"], tmp_path / "t5", "--pretrained", str(pretrained))
         code, _, err = run(table5.main, argv)
         assert code == 2 and message in err
@@ -820,21 +830,29 @@ def _stored_and_loaded(run_dir, row, seed, data):
 
 
 @pytest.mark.parametrize("which", ["held", "table5"])
-def test_loaded_predictor_reproduces_the_runs_test_predictions_and_metrics(which, held, table5_run, dataset):
+def test_loaded_predictor_reproduces_the_runs_test_predictions_and_metrics(
+    which, held, table5_run, dataset
+):
     # held reports its last epoch; the table5 row (fine-tuned) its epoch of lowest validation loss
     run_dir, row, data_dir = {
         "held": (held["out"], None, dataset),
         "table5": (table5_run["out"], "ft-tele-aug-h", table5_run["data"]),
     }[which]
-    data = prepare_data(data_dir, PhaseTimer(), flow_processes=0, progress=False, log=lambda m: None)
+    data = prepare_data(
+        data_dir, PhaseTimer(), flow_processes=0, progress=False, log=lambda m: None
+    )
     for seed in (0, 1) if which == "held" else (0,):
         stored, episode_M, predictions, info = _stored_and_loaded(run_dir, row, seed, data)
         metrics = read((run_dir / row if row else run_dir) / f"metrics_seed{seed}.json")
         assert info["seed"] == seed
         if which == "table5":
-            assert info["checkpoint"].endswith("best") and info["epoch"] == metrics["selected_epoch"]
+            assert (
+                info["checkpoint"].endswith("best") and info["epoch"] == metrics["selected_epoch"]
+            )
         for task in ("mass", "friction"):
-            np.testing.assert_array_equal(predictions[f"{task}_class"], stored[f"pred_{task}_class"])
+            np.testing.assert_array_equal(
+                predictions[f"{task}_class"], stored[f"pred_{task}_class"]
+            )
             np.testing.assert_allclose(
                 predictions[f"{task}_probs"], stored[f"pred_{task}_probs"], rtol=1e-5, atol=1e-6
             )

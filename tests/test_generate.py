@@ -41,7 +41,9 @@ def generate_optimised(out, **options) -> dict:
     )
     call = f"generate.generate({str(out)!r}, 'tiny', 0, progress=False, **{options!r})"
     code = f"import json; from data_pipeline import generate; print(json.dumps({call}))"
-    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=False
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -201,7 +203,7 @@ def test_learnability_probe_touch_beats_looks(tiny):
 def test_window_probe_has_a_row_per_window_from_its_sampled_maps_only(tiny):
     out, _ = tiny
     xt_e, _, ym_e, _, groups_e, _ = learnability.episode_table(out)
-    xt, xa, ym, yf, groups, stiffness = learnability.episode_table(out, windows=True)
+    xt, _, ym, _, groups, _ = learnability.episode_table(out, windows=True)
     ids = list_episode_ids(out)
     episodes = [read_episode(episode_path(out, e), fields=("tactile",)) for e in ids]
     per_episode = [len(ep["tactile"]) - int(ep["attrs"]["contact_index"]) for ep in episodes]

@@ -22,8 +22,16 @@ def _run(root, name, seeds, metrics, *, lr=0.003, manifest="abc", complete=True)
     row = {"key": "held_out_object", "label": "Held-out-object", "seeds": seeds,
            "per_seed": metrics, "mean": {}, "std": {}, "fingerprint": f"fp-{name}",
            "n_seeds": len(seeds), "train_seconds": 10.0, "test_seconds": 1.0}
-    config = {"script": "heldout", "argv": argv, "options": options, "dataset": dataset,
-              "seeds": seeds, "rows": {"held_out_object": {"label": "x", "payload": {}, "fingerprint": row["fingerprint"]}}}
+    config = {
+        "script": "heldout",
+        "argv": argv,
+        "options": options,
+        "dataset": dataset,
+        "seeds": seeds,
+        "rows": {
+            "held_out_object": {"label": "x", "payload": {}, "fingerprint": row["fingerprint"]}
+        },
+    }
     results = {"script": "heldout", "title": "Held-out", "complete": complete, "note": None,
                "command": f"python experiments/heldout.py {' '.join(argv)}", "preset": "paper",
                "device": {"label": "one GPU"}, "dataset": dataset, "rows": [row],
@@ -42,7 +50,10 @@ def _metrics(rng):
 def test_merged_seeds_are_in_seed_order_with_numpys_mean_and_sample_std(tmp_path):
     rng = np.random.default_rng(0)
     per_seed = {s: _metrics(rng) for s in range(3)}
-    runs = [_run(tmp_path, "s2", [2], [per_seed[2]]), _run(tmp_path, "s01", [0, 1], [per_seed[0], per_seed[1]])]
+    runs = [
+        _run(tmp_path, "s2", [2], [per_seed[2]]),
+        _run(tmp_path, "s01", [0, 1], [per_seed[0], per_seed[1]]),
+    ]
     results = merge_seeds.merge(runs, tmp_path / "merged")
     row = results["rows"][0]
     assert row["seeds"] == [0, 1, 2] and row["n_seeds"] == 3
@@ -51,7 +62,9 @@ def test_merged_seeds_are_in_seed_order_with_numpys_mean_and_sample_std(tmp_path
         assert row["mean"][c] == pytest.approx(values.mean(), rel=1e-12)
         assert row["std"][c] == pytest.approx(values.std(ddof=1), rel=1e-12)
     merged = tmp_path / "merged"
-    assert sorted(p.name for p in merged.glob("metrics_seed*.json")) == [f"metrics_seed{s}.json" for s in range(3)]
+    assert sorted(p.name for p in merged.glob("metrics_seed*.json")) == [
+        f"metrics_seed{s}.json" for s in range(3)
+    ]
     config = json.loads((merged / "config.json").read_text())
     assert config["seeds"] == [0, 1, 2] and config["options"]["first_seed"] == 0
     assert [m["seeds"] for m in results["merged_from"]] == [[0, 1], [2]]

@@ -49,7 +49,8 @@ def test_nll_hand_worked():
 
 
 def test_nll_is_finite_far_in_the_tails():
-    # eta = 10, cutpoints (-0.5, 0.3), label 0: -log sigmoid(15 (-0.5 - 10)) = 157.5 + log1p(e^-157.5)
+    # eta = 10, cutpoints (-0.5, 0.3), label 0:
+    # -log sigmoid(15 (-0.5 - 10)) = 157.5 + log1p(e^-157.5)
     # (a naive float32 sigmoid underflows to 0 and gives inf).
     cut = jnp.array([-0.5, 0.3])
     np.testing.assert_allclose(
@@ -69,7 +70,8 @@ def test_decode_follows_the_case_split():
 
 
 def test_cutpoints_stay_ordered_under_adversarial_updates():
-    """Gradient steps that pull theta_1 below theta_0, with a huge learning rate, never swap them."""
+    """Gradient steps that pull theta_1 below theta_0, with a huge learning rate, never swap
+    them."""
     module = ordinal.Cutpoints()
     params = module.init(jax.random.key(0))
     np.testing.assert_allclose(module.apply(params), [-0.1, 0.1], atol=1e-6)

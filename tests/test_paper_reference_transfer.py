@@ -34,6 +34,15 @@ def test_the_texts_augmentation_numbers_follow_from_the_table():
     # "adding augmented data ... improves mass accuracy from 54.4% to 63.9%, but decreases
     # friction-coefficient accuracy from 75.6% to 69.3% and increases MAPE from 20.29% to 21.54%"
     tele, aug = ("tele",), ("tele", "aug")
-    assert (_v("ood", "pretrained", tele, "mass_acc"), _v("ood", "pretrained", aug, "mass_acc")) == (0.544, 0.639)
-    assert (_v("ood", "pretrained", tele, "friction_acc"), _v("ood", "pretrained", aug, "friction_acc")) == (0.756, 0.693)
-    assert (_v("ood", "pretrained", tele, "stiffness_mape"), _v("ood", "pretrained", aug, "stiffness_mape")) == (20.29, 21.54)
+    assert (
+        _v("ood", "pretrained", tele, "mass_acc"),
+        _v("ood", "pretrained", aug, "mass_acc"),
+    ) == (0.544, 0.639)
+    assert (
+        _v("ood", "pretrained", tele, "friction_acc"),
+        _v("ood", "pretrained", aug, "friction_acc"),
+    ) == (0.756, 0.693)
+    assert (
+        _v("ood", "pretrained", tele, "stiffness_mape"),
+        _v("ood", "pretrained", aug, "stiffness_mape"),
+    ) == (20.29, 21.54)

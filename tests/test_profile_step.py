@@ -6,16 +6,17 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-import profile_step  # noqa: E402
-from profile_step import instruction_sources, summarise  # noqa: E402
+import profile_step
+from profile_step import instruction_sources, summarise
 
+# HLO lines as the compiler prints them, which are longer than the line limit
 HLO = """
 HloModule jit_over_seeds
   %input_reduce_select_fusion.16 = f32[64]{0} fusion(%a, %b), kind=kInput, calls=%fc.1, metadata={op_name="jit(over_seeds)/transpose(jvp(ViTacPhys.trunk))/visual/content/ResNet_0/BatchNorm_0/reduce_sum" source_file="x.py" source_line=3}
   %cudnn-conv.98 = (bf16[32,45,80,64]{3,2,1,0}, u8[0]{0}) custom-call(%c, %d), custom_call_target="__cudnn$convForward", metadata={op_name="jit(over_seeds)/jvp(ViTacPhys.trunk)/visual/content/Stem_0/conv_general_dilated"}
   ROOT %tuple.5 = (f32[64]{0}) tuple(%input_reduce_select_fusion.16), metadata={op_name="jit(over_seeds)/root"}
   %copy.3 = f32[64]{0} copy(%e)
-"""
+"""  # noqa: E501
 
 
 def test_instruction_sources_reads_both_spellings_and_drops_the_jit_prefix():

@@ -37,7 +37,7 @@ from vitacphys_jax.sim import (
     world,
 )
 
-# --- the object rule -------------------------------------------------------------------------------
+# --- the object rule ------------------------------------------------------------------------------
 
 
 def test_apportion_by_largest_remainder_hand_worked():
@@ -52,7 +52,9 @@ def test_apportion_by_largest_remainder_hand_worked():
 def _hand_rule(spec):
     """The rule's numbers recomputed from the module docstring, in float64 NumPy."""
     f_need = 1.5 * spec.mass_kg * (9.81 + 2.5) / (2.0 * spec.friction)
-    f_crush = spec.stiffness_n_per_mm * spec.crush_mm / 2.0 if math.isfinite(spec.crush_mm) else np.inf
+    f_crush = (
+        spec.stiffness_n_per_mm * spec.crush_mm / 2.0 if math.isfinite(spec.crush_mm) else np.inf
+    )
     face_x_open = world.pinch_table("robot")["face_x"][0]
     w_max = 2 * (min(abs(face_x_open[0]), abs(face_x_open[1])) - 0.018)
     limit = 0.5 * 3.6 / 0.075
@@ -68,11 +70,15 @@ def test_robot_object_rule(seed):
     ood = [s for s in chosen if s.ood_pair]
     ids = [s for s in chosen if not s.ood_pair]
     assert len(ids) == 40 and len(ood) == 12 and len(chosen) == 52
-    assert [s.object_id for s in chosen] == [s.object_id for s in specs if s in chosen]  # catalogue order
+    assert [s.object_id for s in chosen] == [
+        s.object_id for s in specs if s in chosen
+    ]  # catalogue order
     rule = {s.object_id: _hand_rule(s) for s in specs}
     assert all(rule[s.object_id][0] for s in ids)
     counts = collections.Counter(s.category for s in ids)
-    eligible = collections.Counter(s.category for s in specs if not s.ood_pair and rule[s.object_id][0])
+    eligible = collections.Counter(
+        s.category for s in specs if not s.ood_pair and rule[s.object_id][0]
+    )
     total = sum(eligible.values())
     for cat in catalogue.CATEGORIES:
         quota = 40 * eligible[cat] / total
@@ -80,8 +86,11 @@ def test_robot_object_rule(seed):
         assert counts[cat] >= 3, cat  # a held-out split per category
         # Within a category the chosen objects have the largest margins.
         taken = [rule[s.object_id][1] for s in ids if s.category == cat]
-        left = [rule[s.object_id][1] for s in specs
-                if s.category == cat and not s.ood_pair and rule[s.object_id][0] and s not in chosen]
+        left = [
+            rule[s.object_id][1]
+            for s in specs
+            if s.category == cat and not s.ood_pair and rule[s.object_id][0] and s not in chosen
+        ]
         assert not left or max(left) <= min(taken), cat
 
 
@@ -91,29 +100,35 @@ def test_the_rule_raises_when_too_few_objects_are_eligible():
         robot_objects.select(specs, (0.02, 0.09), grip_limit=1.0)
 
 
-# --- presets ---------------------------------------------------------------------------------------
+# --- presets --------------------------------------------------------------------------------------
 
 
 def test_robot_presets():
     full, small, tiny = (presets.get(n) for n in ("robot", "robot-default", "robot-tiny"))
     assert full.trials_per_protocol == 10 and small.trials_per_protocol == 2
-    assert all(p.embodiment == "robot" and p.protocols == ("vertical",) for p in (full, small, tiny))
+    assert all(
+        p.embodiment == "robot" and p.protocols == ("vertical",) for p in (full, small, tiny)
+    )
     assert full.hold_s == small.hold_s == 5.0 and tiny.hold_s == 1.0
     assert len(generate.select_objects(full, 0)) * full.trials_per_protocol == 520
     assert [s.object_id for s in generate.select_objects(tiny, 0)] == [
         "mug_ceramic", "water_empty", "flask_full", "flask_empty"]
     with pytest.raises(ValueError):
-        presets.GeneratorPreset(name="x", per_category=None, trials_per_protocol=1, embodiment="robot", hold_s=5.0)
+        presets.GeneratorPreset(
+            name="x", per_category=None, trials_per_protocol=1, embodiment="robot", hold_s=5.0
+        )
     with pytest.raises(ValueError):
         presets.GeneratorPreset(name="x", per_category=None, trials_per_protocol=1, hold_s=5.0)
     with pytest.raises(ValueError, match="one process"):
         generate.generate("unused", "robot-tiny", sim_processes=2)
 
 
-# --- measuring a subset ----------------------------------------------------------------------------
+# --- measuring a subset ---------------------------------------------------------------------------
 
 
-def test_measuring_a_subset_gives_its_objects_the_draws_of_the_whole_catalogue(tmp_path, monkeypatch):
+def test_measuring_a_subset_gives_its_objects_the_draws_of_the_whole_catalogue(
+    tmp_path, monkeypatch
+):
     """Each object's pinch key, scale readings and friction draws follow from its catalogue index,
     so the robot set's labels are those a whole-catalogue measurement gives the same objects."""
 
@@ -135,7 +150,9 @@ def test_measuring_a_subset_gives_its_objects_the_draws_of_the_whole_catalogue(t
     population = catalogue.make_catalogue(0)
     subset = generate.select_objects(preset, 0)
     whole, _ = generate.measure_objects(tmp_path / "all", population, preset, 0, 16, False)
-    part, _ = generate.measure_objects(tmp_path / "sub", subset, preset, 0, 4, False, population=population)
+    part, _ = generate.measure_objects(
+        tmp_path / "sub", subset, preset, 0, 4, False, population=population
+    )
     by_id = {r["object_id"]: r for r in whole}
     assert [r["object_id"] for r in part] == [s.object_id for s in subset]
     for row in part:
@@ -144,13 +161,18 @@ def test_measuring_a_subset_gives_its_objects_the_draws_of_the_whole_catalogue(t
 
 def test_measured_beliefs_take_the_measured_labels():
     spec = catalogue.make_catalogue(0)[0]
-    row = {"object_id": spec.object_id, "mass_g_mean": 250.0, "stiffness_n_per_mm_mean": 7.5, "friction_mean": 0.4}
+    row = {
+        "object_id": spec.object_id,
+        "mass_g_mean": 250.0,
+        "stiffness_n_per_mm_mean": 7.5,
+        "friction_mean": 0.4,
+    }
     (belief,) = teleop.measured_beliefs([spec], [row])
     assert (belief.mass_kg, belief.stiffness_n_per_mm, belief.friction) == (0.25, 7.5, 0.4)
     assert belief.half == spec.half and belief.crush_mm == spec.crush_mm
 
 
-# --- the generator on robot-tiny -------------------------------------------------------------------
+# --- the generator on robot-tiny ------------------------------------------------------------------
 
 
 def _truth_rows(specs, trials=2):
@@ -170,8 +192,15 @@ def robot_tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("robot_tiny")
     preset = presets.get("robot-tiny")
     write_objects_table(out, _truth_rows(generate.select_objects(preset, 0)))
-    summary = generate.generate(out, "robot-tiny", 0, progress=False, write_figs=False, compile_cache=False,
-                                write_processes=0)
+    summary = generate.generate(
+        out,
+        "robot-tiny",
+        0,
+        progress=False,
+        write_figs=False,
+        compile_cache=False,
+        write_processes=0,
+    )
     return out, summary
 
 
@@ -188,7 +217,9 @@ def test_robot_tiny_is_written_and_validates(robot_tiny):
     problems = validate_dataset(out, held_out=False)
     assert problems == [], "\n".join(map(str, problems))
     assert sorted(list_episode_ids(out)) == sorted(
-        f"{o}-vertical-00-robot" for o in ("mug_ceramic", "water_empty", "flask_full", "flask_empty"))
+        f"{o}-vertical-00-robot"
+        for o in ("mug_ceramic", "water_empty", "flask_full", "flask_empty")
+    )
 
 
 @pytest.mark.mjx
@@ -214,14 +245,22 @@ def test_robot_episodes_are_whole_trials_with_the_verdict(robot_tiny):
             assert a["held_s"] > 1.0 and 0 <= a["judged_index"] < n
         # g-bar from the stored maps alone (NumPy), up to the judgement.
         s_T3 = ep["tactile"].reshape(n, 3, 60, 40)
-        s_T3 = np.where((s_T3 > 0).sum(axis=(2, 3)) > 0,
-                        s_T3.sum(axis=(2, 3), dtype=np.float64) / np.maximum((s_T3 > 0).sum(axis=(2, 3)), 1) / 255.0,
-                        0.0)
+        s_T3 = np.where(
+            (s_T3 > 0).sum(axis=(2, 3)) > 0,
+            s_T3.sum(axis=(2, 3), dtype=np.float64)
+            / np.maximum((s_T3 > 0).sum(axis=(2, 3)), 1)
+            / 255.0,
+            0.0,
+        )
         calib_a, calib_b = np.array(cfg.calib_a), np.array(cfg.calib_b)
         f_T = np.where(s_T3 > 0, calib_a * s_T3 + calib_b, 0.0).sum(axis=1)
         last = a["judged_index"] if a["judged_index"] >= 0 else n - 1
-        gbar, gbar_n, _ = brute_force_gbar(s_T3.sum(axis=1), f_T, last, cfg.window_frames, cfg.search_frames)
-        assert a["gbar"] == pytest.approx(gbar, rel=1e-5) and a["gbar_n"] == pytest.approx(gbar_n, rel=1e-5)
+        gbar, gbar_n, _ = brute_force_gbar(
+            s_T3.sum(axis=1), f_T, last, cfg.window_frames, cfg.search_frames
+        )
+        assert a["gbar"] == pytest.approx(gbar, rel=1e-5) and a["gbar_n"] == pytest.approx(
+            gbar_n, rel=1e-5
+        )
     # The look-alike flasks (0.75 and 0.26 kg): the heavier one is held with more force.
     heavy = read_episode(episode_path(out, "flask_full-vertical-00-robot"), fields=())["attrs"]
     light = read_episode(episode_path(out, "flask_empty-vertical-00-robot"), fields=())["attrs"]
@@ -232,8 +271,15 @@ def test_robot_episodes_are_whole_trials_with_the_verdict(robot_tiny):
 @pytest.mark.mjx
 def test_rerun_keeps_the_episodes(robot_tiny):
     out, _ = robot_tiny
-    again = generate.generate(out, "robot-tiny", 0, progress=False, write_figs=False, compile_cache=False,
-                              write_processes=0)
+    again = generate.generate(
+        out,
+        "robot-tiny",
+        0,
+        progress=False,
+        write_figs=False,
+        compile_cache=False,
+        write_processes=0,
+    )
     assert again["skipped"] == 4 and again["written"] == 0
     assert (out / OBJECTS_FILE).is_file()
     assert outcomes.OUTCOMES == OUTCOMES

@@ -55,7 +55,7 @@ def caster():
 
 @pytest.mark.parametrize("object_id", ["mug_ceramic", "cereal_box", "orange", "water_half"])
 def test_hits_match_mj_ray(caster, object_id):
-    lay, geoms, run = caster
+    _, geoms, run = caster
     spec = next(s for s in catalogue.make_catalogue(0) if s.object_id == object_id)
     m, d = _scene(spec)
     visible = m.geom_rgba[geoms, 3] > 0
@@ -95,8 +95,12 @@ def test_squeezed_object_looks_narrower():
         ext = camera._extent(np.asarray(lay.types), img_args[2])
         ext, off = camera.deform_sizes(lay, ext, jnp.zeros_like(ext), img_args[5])
         rays = jnp.asarray(camera.pixel_rays(lay.fovy)) @ img_args[4].T
-        t, hit, _ = camera.cast(lay, img_args[0], img_args[1], ext, off, mats.rgba[:, 3] > 0, img_args[3], rays)
-        counts.append(int((np.asarray(geoms)[np.asarray(hit)][np.asarray(t) < camera.T_MAX] == main).sum()))
+        t, hit, _ = camera.cast(
+            lay, img_args[0], img_args[1], ext, off, mats.rgba[:, 3] > 0, img_args[3], rays
+        )
+        counts.append(
+            int((np.asarray(geoms)[np.asarray(hit)][np.asarray(t) < camera.T_MAX] == main).sum())
+        )
         img = np.asarray(camera.render(lay, *img_args, mats))
         assert img.shape == (90, 160, 3) and img.dtype == np.uint8
     assert counts[1] < 0.9 * counts[0]

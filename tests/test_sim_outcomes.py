@@ -39,7 +39,9 @@ def _trial(lift_at=None, drop_at=None, comp_mm=None, tactile=None, n=T):
 
 
 def _judge(obj, wrist, comp, tac, crush_mm, cfg=CFG):
-    state = jax.jit(lambda *a: outcomes.scan(*a, config=cfg))(obj, wrist, comp, tac, jnp.float32(crush_mm))
+    state = jax.jit(lambda *a: outcomes.scan(*a, config=cfg))(
+        obj, wrist, comp, tac, jnp.float32(crush_mm)
+    )
     return jax.tree_util.tree_map(np.asarray, outcomes.summary(state, cfg))
 
 
@@ -104,7 +106,9 @@ def test_pad_readings_and_calibrated_force_match_numpy():
     np.testing.assert_allclose(s_5x3, ref, rtol=1e-6)
     a, b = np.array(CFG.calib_a), np.array(CFG.calib_b)
     f_ref = np.where(ref > 0, a * ref + b, 0.0).sum(axis=1)
-    np.testing.assert_allclose(np.asarray(jax.vmap(outcomes.grasp_force_n)(s_5x3)), f_ref, rtol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(jax.vmap(outcomes.grasp_force_n)(s_5x3)), f_ref, rtol=1e-5
+    )
     assert s_5x3[1, 1] == 0.0
 
 
@@ -141,7 +145,9 @@ def test_gbar_is_the_steadiest_interval_of_the_final_stretch():
     f = np.where(thumb > 0, a[0] * thumb / 255.0 + b[0], 0.0) + a[1] * index / 255.0 + b[1]
     want = brute_force_gbar(g, f, judged, CFG.window_frames, CFG.search_frames)
     assert int(s["gbar_start"]) == want[2]
-    assert s["gbar"] == pytest.approx(want[0], rel=1e-5) and s["gbar_n"] == pytest.approx(want[1], rel=1e-5)
+    assert s["gbar"] == pytest.approx(want[0], rel=1e-5) and s["gbar_n"] == pytest.approx(
+        want[1], rel=1e-5
+    )
 
 
 def test_gbar_ties_take_the_latest_interval_and_is_nan_before_a_full_one():
@@ -160,7 +166,10 @@ def test_configs_reject_bad_values():
         outcomes.OutcomeConfig(gbar_window_s=3.0, gbar_search_s=2.0)
     with pytest.raises(ValueError):
         env.EnvConfig(outcome=outcomes.OutcomeConfig(calib_a=(1.0, 1.0, 1.0)))
-    assert teleop.outcome_config(5.0).window_frames == 90 and teleop.outcome_config(5.0).search_frames == 150
+    assert (
+        teleop.outcome_config(5.0).window_frames == 90
+        and teleop.outcome_config(5.0).search_frames == 150
+    )
     assert teleop.trial_frames(5.0) == 240
 
 
@@ -177,8 +186,15 @@ def _heavy_slippery_box():
     base = _spec("tea_box")
     half, mass = (0.032, 0.05, 0.04), 1.0
     return dataclasses.replace(
-        base, object_id="probe_box", half=half, mass_kg=mass, inertia=objects.box_inertia(mass, half),
-        com=(0.0, 0.0, 0.0), friction=0.2, stiffness_n_per_mm=40.0, crush_mm=objects.NO_CRUSH,
+        base,
+        object_id="probe_box",
+        half=half,
+        mass_kg=mass,
+        inertia=objects.box_inertia(mass, half),
+        com=(0.0, 0.0, 0.0),
+        friction=0.2,
+        stiffness_n_per_mm=40.0,
+        crush_mm=objects.NO_CRUSH,
         max_compression_mm=0.6,
     )
 
@@ -191,7 +207,9 @@ def robot_trials():
     beliefs = [
         mug,
         # Taken for a heavy, stiff, slippery object: squeezed far past its 28 mm limit.
-        dataclasses.replace(sponge, mass_kg=1.0, friction=0.2, stiffness_n_per_mm=60.0, crush_mm=objects.NO_CRUSH),
+        dataclasses.replace(
+            sponge, mass_kg=1.0, friction=0.2, stiffness_n_per_mm=60.0, crush_mm=objects.NO_CRUSH
+        ),
         # Taken for a light grippy one: far too weak a grip.
         dataclasses.replace(box, mass_kg=0.01, friction=1.5),
         sponge,
@@ -227,7 +245,9 @@ def test_in_loop_verdict_equals_the_offline_scan_and_rewards_sum_to_the_score(ro
             assert off[name] == rec[f"outcome/{name}"][b, -1], (b, name)
         for name in ("held_s", "max_compression_mm", "gbar", "gbar_n"):
             np.testing.assert_allclose(off[name], rec[f"outcome/{name}"][b, -1], rtol=1e-6)
-        score = {outcomes.CLEAN: 1.0, outcomes.OVER_FORCE: 0.5, outcomes.FAILURE: 0.0}[int(off["outcome"])]
+        score = {outcomes.CLEAN: 1.0, outcomes.OVER_FORCE: 0.5, outcomes.FAILURE: 0.0}[
+            int(off["outcome"])
+        ]
         assert rec["reward"][b].sum() == pytest.approx(score)
         assert rec["done"][b, -1] == float(off["judged"])
     # Successes are judged inside the trial, with a full g-bar interval before the judgement.
@@ -243,3 +263,35 @@ def test_robot_operator_is_the_demonstrator_with_other_values():
     assert op.force_sigma > 0 and person.force_sigma == 0
     # It knows the measured labels: closer estimates than the person's guesses.
     assert op.mass_sigma < person.mass_sigma and op.friction_sigma < person.friction_sigma
+
+
+@pytest.mark.mjx
+def test_closed_loop_replaying_the_teleoperator_reproduces_its_trials(robot_trials):
+    """The closed loop's environment wiring (reset from the trial key, one step per frame, the
+    evaluator) against the teleoperation rollout: replaying the recorded actions as a controller
+    gives the same pad forces and the same clean / over-force / failure verdicts."""
+    from vitacphys_jax.policy import closed_loop
+    from vitacphys_jax.sim import world
+    from vitacphys_jax.sim.rollout import StaticAxes, episodes_from_specs
+
+    specs, rec = robot_trials
+    b = len(specs)
+
+    def replay(variables, state, obs, belief):
+        t, actions = state
+        return (t + 1, actions), actions[t], {}
+
+    loop = closed_loop.LoopConfig(hold_s=TINY.hold_s, render=False)
+    run = closed_loop.compiled(loop, replay)
+    mx = world.mjx_model("robot")
+    mx_b, in_axes = world.batched_model(mx, world.object_model_fields("robot", specs))
+    keys = jax.random.split(jax.random.key(5), b)
+    states = (jnp.zeros(b, jnp.int32), jnp.asarray(rec["action"]))
+    out = run(
+        mx_b, StaticAxes(in_axes), None, keys, episodes_from_specs(specs, ["vertical"] * b),
+        jnp.zeros((b, 3), jnp.int32), states, None,
+    )
+    out = jax.tree.map(np.asarray, out)
+    assert out["summary"]["outcome"].tolist() == rec["outcome/outcome"][:, -1].tolist()
+    np.testing.assert_allclose(out["frames"]["pad_force"], rec["pad_force"], atol=1e-4)
+    np.testing.assert_allclose(out["summary"]["gbar_n"], rec["outcome/gbar_n"][:, -1], rtol=1e-5)

@@ -65,7 +65,9 @@ def batch():
     specs += [weak, weak]
     protocols += ["vertical", "vertical"]
     keys += [jax.random.key(11), jax.random.key(12)]
-    catalogue_specs = [s for s in catalogue.make_catalogue(0) if not s.ood_pair][:: 5][: BATCH - len(specs)]
+    catalogue_specs = [s for s in catalogue.make_catalogue(0) if not s.ood_pair][::5][
+        : BATCH - len(specs)
+    ]
     for i, s in enumerate(catalogue_specs):
         specs.append(s)
         protocols.append("vertical" if i % 2 else "shaking")
@@ -85,7 +87,7 @@ def _steady_grip(rec, b):
 
 
 def test_no_nan_and_shapes(batch):
-    specs, _, rec = batch
+    _, _, rec = batch
     assert rec["tactile"].shape == (BATCH, N_FRAMES, 180, 40) and rec["tactile"].dtype == np.uint8
     assert rec["qpos"].shape[:2] == (BATCH, N_FRAMES)
     assert np.isfinite(rec["qpos"]).all() and np.isfinite(rec["pad_force"]).all()
@@ -108,7 +110,7 @@ def test_lower_friction_gets_a_firmer_grip(batch):
 
 
 def test_softer_objects_show_more_finger_displacement_at_the_same_force(batch):
-    specs, _, rec = batch
+    _, _, rec = batch
     off = len(MASSES) + len(FRICTIONS)
     disp_at_1n = []
     k_measured = []
@@ -124,7 +126,12 @@ def test_softer_objects_show_more_finger_displacement_at_the_same_force(batch):
         disp_at_1n.append(1000 * (sep[touch] - sep[reach]))
         k_measured.append(
             measurement.stiffness_from_pinch(
-                np.random.default_rng(i), rec["tactile"][b], sep, np.array(tac.calib_a), np.array(tac.calib_b), cfg
+                np.random.default_rng(i),
+                rec["tactile"][b],
+                sep,
+                np.array(tac.calib_a),
+                np.array(tac.calib_b),
+                cfg,
             )
         )
     assert all(np.diff(disp_at_1n) < 0), disp_at_1n
@@ -153,7 +160,7 @@ def test_too_weak_a_grip_on_a_heavy_slippery_object_slips(batch):
 
 
 def test_onset_fires_at_first_touch_and_precontact_frames_show_no_contact(batch):
-    specs, protocols, rec = batch
+    _, _, rec = batch
     onset = np.asarray(contact.detect_onset(rec["tactile"]))
     force = rec["pad_force"].max(axis=-1)
     for b in range(BATCH):

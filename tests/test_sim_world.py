@@ -94,7 +94,8 @@ def test_ood_pairs_look_identical_and_differ_physically(specs):
         assert a.parts == b.parts and a.half == b.half, tag
         ratios = [
             max(a.mass_kg, b.mass_kg) / min(a.mass_kg, b.mass_kg),
-            max(a.stiffness_n_per_mm, b.stiffness_n_per_mm) / min(a.stiffness_n_per_mm, b.stiffness_n_per_mm),
+            max(a.stiffness_n_per_mm, b.stiffness_n_per_mm)
+            / min(a.stiffness_n_per_mm, b.stiffness_n_per_mm),
             max(a.friction, b.friction) / min(a.friction, b.friction),
         ]
         assert max(ratios) > 2.5, tag
@@ -114,7 +115,9 @@ def test_every_object_keeps_the_model_structure(specs):
         assert arr.shape == (len(specs), *np.shape(getattr(template, name))), name
     # Batched fields carry the objects: the jaw springs are the catalogue's stiffness.
     ix = world.index("human")
-    np.testing.assert_allclose(fields["jnt_stiffness"][:, ix.jaw_joints[0]] / 1000, [s.stiffness_n_per_mm for s in specs])
+    np.testing.assert_allclose(
+        fields["jnt_stiffness"][:, ix.jaw_joints[0]] / 1000, [s.stiffness_n_per_mm for s in specs]
+    )
 
 
 @pytest.mark.parametrize("embodiment", ["human", "robot"])
@@ -140,7 +143,9 @@ def _pinch_lift_c(m, ix, spec, steps_close=200, steps_lift=250):
     """Scripted pinch-and-lift in the C engine: close to a fixed overshoot, then raise the wrist."""
     d = mujoco.MjData(m)
     d.qpos[ix.object_qpos : ix.object_qpos + 3] = (0.0, 0.0, spec.half[2])
-    table = world.pinch_table("robot" if "robot" in m.names.decode(errors="ignore")[:40] else "human")
+    table = world.pinch_table(
+        "robot" if "robot" in m.names.decode(errors="ignore")[:40] else "human"
+    )
     th = np.interp(-spec.half[0], -np.abs(table["face_x"][:, 0]), table["theta"])
     zc = np.interp(th, table["theta"], table["centre_z"][:, 0])
     wz = spec.half[2] - zc
@@ -175,12 +180,17 @@ def test_mjx_and_c_engine_agree_on_contacts_and_forces(specs):
     mx = mjx.put_model(m)
     dx = jax.jit(mjx.forward)(mx, mjx.put_data(m, d))
     # Contacts: the same touching geom pairs at the same places and depths.
-    c_pairs = sorted((min(c.geom1, c.geom2), max(c.geom1, c.geom2), round(c.dist, 5)) for c in d.contact[: d.ncon])
+    c_pairs = sorted(
+        (min(c.geom1, c.geom2), max(c.geom1, c.geom2), round(c.dist, 5))
+        for c in d.contact[: d.ncon]
+    )
     c_contacts = {(min(c.geom1, c.geom2), max(c.geom1, c.geom2)): c for c in d.contact[: d.ncon]}
     mc = dx._impl.contact
     active = np.asarray(mc.dist) < 0
     geom = np.asarray(mc.geom)[active]
-    assert len(c_pairs) >= 3 and {tuple(sorted(g)) for g in geom.tolist()} == {p[:2] for p in c_pairs}
+    assert len(c_pairs) >= 3 and {tuple(sorted(g)) for g in geom.tolist()} == {
+        p[:2] for p in c_pairs
+    }
     for g, dist, pos in zip(geom, np.asarray(mc.dist)[active], np.asarray(mc.pos)[active]):
         c = c_contacts[tuple(sorted(g.tolist()))]
         if c.geom1 in ix.pad_geoms or c.geom2 in ix.pad_geoms:  # one analytic contact per pad

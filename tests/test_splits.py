@@ -224,7 +224,8 @@ def test_object_cv_bad_folds_are_errors_naming_what_is_wrong():
 
 
 def _transfer_episodes(n_tele=10):
-    """Ten teleoperation episodes per object (the first flagged), two H and two Aug per ID object."""
+    """Ten teleoperation episodes per object (the first flagged), two H and two Aug per ID
+    object."""
     ids, embodiment, clean = [], [], []
     for r in OBJECTS:
         for k in range(n_tele):

@@ -31,11 +31,12 @@ from vitacphys_jax.text.weights import (
     read_sentence_transformer,
 )
 
-WORDS = (
-    "the a an it is and of with red blue green mug cup bottle box can sponge toy soft hard heavy "
-    "light object full half empty glossy matte plastic metal glass foam rubber small large looks "
-    "surface , . ##s ##ed ##ing ##y"
-).split()
+WORDS = [
+    "the", "a", "an", "it", "is", "and", "of", "with", "red", "blue", "green", "mug", "cup",
+    "bottle", "box", "can", "sponge", "toy", "soft", "hard", "heavy", "light", "object", "full",
+    "half", "empty", "glossy", "matte", "plastic", "metal", "glass", "foam", "rubber", "small",
+    "large", "looks", "surface", ",", ".", "##s", "##ed", "##ing", "##y",
+]
 VOCAB = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", *WORDS]
 
 
@@ -67,7 +68,7 @@ def numpy_bert(w: dict, cfg: dict, ids_BxL: np.ndarray, mask_BxL: np.ndarray) ->
     bias = np.where(mask_BxL[:, None, None, :], 0.0, -1e30)
     for i in range(cfg["num_hidden_layers"]):
         p = f"encoder.layer.{i}."
-        split = lambda t: t.reshape(b, length, heads, hd).transpose(0, 2, 1, 3)  # noqa: E731
+        split = lambda t: t.reshape(b, length, heads, hd).transpose(0, 2, 1, 3)
         q = split(lin(x, p + "attention.self.query"))
         k = split(lin(x, p + "attention.self.key"))
         v = split(lin(x, p + "attention.self.value"))
@@ -84,7 +85,7 @@ def numpy_bert(w: dict, cfg: dict, ids_BxL: np.ndarray, mask_BxL: np.ndarray) ->
 
 def read_safetensors(path: pathlib.Path) -> dict:
     with safe_open(str(path), framework="np") as f:
-        return {k: f.get_tensor(k) for k in f.keys()}
+        return {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (a file handle, not a dict)
 
 
 # ------------------------------------------------------------------------------ random folders
@@ -124,7 +125,7 @@ def write_bert_folder(
         "pad_token_id": 0,
         "position_embedding_type": "absolute",
     }
-    normal = lambda *shape, s=0.3: rng.normal(0.0, s, shape).astype(np.float32)  # noqa: E731
+    normal = lambda *shape, s=0.3: rng.normal(0.0, s, shape).astype(np.float32)
     t = {
         "embeddings.word_embeddings.weight": normal(len(VOCAB), hidden, s=1.0),
         "embeddings.position_embeddings.weight": normal(max_positions, hidden, s=0.5),

@@ -149,7 +149,7 @@ def test_changed_description_and_corrupt_files_are_recomputed(root, encode_calls
     (folder / "features.npy").write_bytes(bytes(raw))
     encode_calls.clear()
     again, _ = _ensure(root, ids, "scene")
-    assert sorted(sum(encode_calls, [])) == sorted(
+    assert sorted(text for call in encode_calls for text in call) == sorted(
         text_cache.read_descriptions(path)[0][e] for e in ids
     )
     np.testing.assert_allclose(again.astype(np.float32), feats.astype(np.float32), atol=2e-3)

@@ -19,10 +19,10 @@ st = pytest.importorskip(
     "PyTorch; run this parity check in an environment that has it",
 )
 
-from test_text_bert import write_bert_folder  # noqa: E402
+from test_text_bert import write_bert_folder
 
-from vitacphys_jax.text import encode_texts, load_text_encoder  # noqa: E402
-from vitacphys_jax.text.weights import default_encoder_dir  # noqa: E402
+from vitacphys_jax.text import encode_texts, load_text_encoder
+from vitacphys_jax.text.weights import default_encoder_dir
 
 SENTENCES = [
     "A glossy red ceramic mug, about 9 cm tall, with a handle on the right.",

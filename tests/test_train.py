@@ -46,7 +46,8 @@ def _setup():
 
 
 def run_vmapped():
-    """S seeds, K steps of the jitted gather-fused step; returns (states, step fn, metrics (S, K))."""
+    """S seeds, K steps of the jitted gather-fused step; returns (states, step fn, metrics
+    (S, K))."""
     dataset, keys, norms, episodes, ts = _setup()
     states = train.init_train_states(MODEL, TRAIN, keys, norms)
     step = train.make_train_step(

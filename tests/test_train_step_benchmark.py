@@ -7,7 +7,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-from train_step import _copied_gb  # noqa: E402
+from train_step import _copied_gb
 
 HLO = """
 HloModule jit_over_seeds

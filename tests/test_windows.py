@@ -1,5 +1,7 @@
 """Window gather against a slow, literal NumPy reference; window enumeration and sampling."""
 
+from itertools import pairwise
+
 import chex
 import jax
 import numpy as np
@@ -19,7 +21,7 @@ def reference_window(frames_T, flows, t, c):
     rgb = np.stack([frames_T["rgb"][s] for s in sampled])
     tactile = np.stack([frames_T["tactile"][s] for s in sampled])[..., None]
     rgb_flow, tactile_flow = [], []
-    for a, b in zip(sampled[:-1], sampled[1:]):
+    for a, b in pairwise(sampled):
         if a == b:
             rgb_flow.append(np.zeros((90, 160, 2), np.float16))
             tactile_flow.append(np.zeros((180, 40, 2), np.float16))
@@ -87,7 +89,7 @@ def test_flow_pairs_are_exactly_the_pairs_windows_use(T, c):
     for t in range(c, T):
         queue = [max(t - 29 + k, c) for k in range(30)]
         sampled = queue[1::2]
-        used |= {(a, b) for a, b in zip(sampled[:-1], sampled[1:]) if a != b}
+        used |= {(a, b) for a, b in pairwise(sampled) if a != b}
     assert used == {tuple(map(int, p)) for p in W.flow_pairs(T, c)}
 
 

@@ -106,7 +106,8 @@ def validate_batch(batch: Mapping[str, jax.Array], cfg: ModelConfig) -> int:
         want = spec[name].shape[1:]
         if x.ndim != len(want) + 1 or tuple(x.shape[1:]) != want:
             raise ValueError(
-                f"batch[{name!r}] has shape {tuple(x.shape)}; expected (B, {', '.join(map(str, want))})"
+                f"batch[{name!r}] has shape {tuple(x.shape)}; "
+                f"expected (B, {', '.join(map(str, want))})"
             )
         want_kind = np.dtype(spec[name].dtype).kind
         have_kind = np.dtype(x.dtype).kind

@@ -5,8 +5,8 @@
 
 - `paper`: the sizes of the paper's Method section and Implementation Details (ResNet-18
   [2, 2, 2, 2] basic blocks, 64-128-256-512 channels, 512-d projections and GRUs, 1024-d pooled
-  visual-tactile vector, 257 x D text tokens projected to 256). D defaults to 768 (the paper's BERT);
-  our default MiniLM text cache gives D = 384: pass `text_dim=384`.
+  visual-tactile vector, 257 x D text tokens projected to 256). D defaults to 768 (the paper's
+  BERT); our default MiniLM text cache gives D = 384: pass `text_dim=384`.
 - `cpu`: every component of `paper`, narrower, on inputs average-pooled by 5 inside the model, so
   that three seeds train in minutes on 2 CPU cores.
 - `tiny`: for tests (seconds to compile and run).
@@ -110,7 +110,8 @@ class ModelConfig:
       ablation: one of ABLATIONS (the rows of the paper's Table III) or LADDER_ABLATIONS (tactile
         streams without the visual ones; see `predictor`).
       input_downscale: integer factor of an average pooling applied to frames and flows inside the
-        model (flows are also divided by it, since they are in pixels); must divide 90, 160, 180, 40.
+        model (flows are also divided by it, since they are in pixels); must divide 90, 160, 180,
+        40.
       visual_input_downscale: the same factor for the visual streams alone (None: input_downscale);
         must divide 90 and 160.
       compute_dtype: "float32" or "bfloat16" for convolutions and matmuls (parameters stay float32).
@@ -343,10 +344,10 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # H100"). The cpu preset keeps the plain forms, in which RESULTS.md's CPU runs were made, so
     # that they reproduce.
     "paper": ModelConfig(rnn_unroll=14, space_to_depth_stem=True, max_pool_block_gradient=True),
-    # Sized by measurement on 2 shared CPU cores (BENCHMARKS.md, "Predictor core"): an eighth of
-    # the paper's widths on inputs average-pooled by 5 (visual 18x32, tactile 36x8) keeps every
-    # component and trains 3 vmapped seeds at about 20 windows/s even on a loaded machine; with
-    # input_downscale=2 a window costs about 3x more (widths 16-128: about 15x more).
+    # Sized by measurement on 2 shared CPU cores (docs/benchmarks-history.md, "Predictor core"): an
+    # eighth of the paper's widths on inputs average-pooled by 5 (visual 18x32, tactile 36x8) keeps
+    # every component and trains 3 vmapped seeds at about 20 windows/s even on a loaded machine;
+    # with input_downscale=2 a window costs about 3x more (widths 16-128: about 15x more).
     "cpu": ModelConfig(
         resnet_widths=(8, 16, 32, 64),
         resnet_blocks=(2, 2, 2, 2),

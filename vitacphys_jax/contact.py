@@ -56,7 +56,9 @@ def detect_onset(tactile_THW, config: ContactConfig = ContactConfig()) -> jax.Ar
     if r.ndim == 2:
         return jax.vmap(lambda rr: _onset_1d(rr, config))(r)
     if r.ndim != 1:
-        raise ValueError(f"tactile must be (T, H, W) or (B, T, H, W), got shape {jnp.shape(tactile_THW)}")
+        raise ValueError(
+            f"tactile must be (T, H, W) or (B, T, H, W), got shape {jnp.shape(tactile_THW)}"
+        )
     return _onset_1d(r, config)
 
 
@@ -86,7 +88,9 @@ def init(config: ContactConfig = ContactConfig()) -> OnsetState:
     )
 
 
-def update(state: OnsetState, tactile_HW, config: ContactConfig = ContactConfig()) -> tuple[OnsetState, jax.Array]:
+def update(
+    state: OnsetState, tactile_HW, config: ContactConfig = ContactConfig()
+) -> tuple[OnsetState, jax.Array]:
     """Feed one frame `(H, W)`; returns (state, in_contact) where in_contact stays True from the
     detected onset on (the policy's contact indicator c)."""
     r = response(tactile_HW)

@@ -20,7 +20,8 @@ from vitacphys_jax import batch_norm, pooling
 
 
 class BasicBlock(nn.Module):
-    """ResNet basic block: two 3x3 convolutions with batch norm and an identity (or 1x1) shortcut."""
+    """ResNet basic block: two 3x3 convolutions with batch norm and an identity (or 1x1)
+    shortcut."""
 
     features: int
     strides: int = 1
@@ -89,7 +90,7 @@ def max_pool_3x3_s2(x_NxHxWxC: jax.Array) -> jax.Array:
     are at zero, where the ReLU passes no gradient anyway. On GPUs the backward pass is a fused
     elementwise kernel instead of a slow scatter. (N, H, W, C) -> (N, ceil(H/2), ceil(W/2), C).
     """
-    n, h, w, c = x_NxHxWxC.shape
+    _, h, w, _ = x_NxHxWxC.shape
     ho, wo = (h - 1) // 2 + 1, (w - 1) // 2 + 1
     x = jnp.pad(x_NxHxWxC, ((0, 0), (1, 1), (1, 1), (0, 0)), constant_values=-jnp.inf)
     out = None
@@ -150,6 +151,9 @@ class ResNet(nn.Module):
 
     widths (64, 128, 256, 512) with blocks (2, 2, 2, 2) is ResNet-18: a 7x7 stride-2 stem, a 3x3
     stride-2 max pool, four stages (stride 2 from the second on), global average pooling.
+    With `pooled=False` the global average is skipped and the last stage's feature map
+    (N, h, w, widths[-1]) float32 is returned (the policy's image tokens; 3x5 for a 90x160 input
+    through four stages); the parameters are the same either way.
     """
 
     widths: tuple[int, ...]
@@ -159,6 +163,7 @@ class ResNet(nn.Module):
     max_pool_by_slices: bool = False
     fused_batch_norm: bool = False
     max_pool_block_gradient: bool = False
+    pooled: bool = True
 
     @nn.compact
     def __call__(self, x_NxHxWxC: jax.Array, train: bool) -> jax.Array:
@@ -179,6 +184,8 @@ class ResNet(nn.Module):
                     self.fused_batch_norm,
                     name=f"stage{stage}_block{block}",
                 )(x, train)
+        if not self.pooled:
+            return x.astype(jnp.float32)
         return jnp.mean(x.astype(jnp.float32), axis=(1, 2))
 
 
@@ -206,7 +213,10 @@ def downscale(x_NxTxHxWxC: jax.Array, factor: int) -> jax.Array:
 
 
 class Stream(nn.Module):
-    """One stream: a ResNet on every time step, then a projection. (B, T, H, W, C) -> (B, T, out_dim)."""
+    """One stream: a ResNet on every time step, then a projection.
+
+    (B, T, H, W, C) -> (B, T, out_dim).
+    """
 
     widths: tuple[int, ...]
     blocks: tuple[int, ...]

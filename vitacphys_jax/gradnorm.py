@@ -1,4 +1,4 @@
-"""GradNorm (Chen et al., ICML 2018) as an optax-style pair of pure functions over a NamedTuple state.
+"""GradNorm (Chen et al., ICML 2018): an optax-style pair of pure functions over a NamedTuple state.
 
 With task weights w (starting at 1), unweighted task losses L_i(t) and their first values L_i(0),
 and g_i the gradient of L_i with respect to the weights W of the last shared layer:

@@ -1,8 +1,8 @@
 """Stiffness log-standardisation: z = (log k - mu) / sigma.
 
 mu and sigma are fitted on the training objects only, one value per object (not per window, so an
-object with many windows weighs no more than one with few). Each seed has its own split, so each seed
-carries its own normaliser in its train state. Predictions are inverted to N/mm before metrics.
+object with many windows weighs no more than one with few). Each seed has its own split, so each
+seed carries its own normaliser in its train state. Predictions are inverted to N/mm before metrics.
 """
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ def fit_stiffness_normalizer(
         ids_N = np.asarray(object_ids).reshape(-1)
         if ids_N.shape != k_N.shape:
             raise ValueError(
-                f"fit_stiffness_normalizer: object_ids has shape {ids_N.shape}, stiffness {k_N.shape}"
+                f"fit_stiffness_normalizer: object_ids has shape {ids_N.shape}, "
+                f"stiffness {k_N.shape}"
             )
         _, first = np.unique(ids_N, return_index=True)
         k_N = k_N[np.sort(first)]

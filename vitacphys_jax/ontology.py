@@ -11,6 +11,7 @@ quantile bins for the policy's property token.
 from __future__ import annotations
 
 import dataclasses
+from itertools import pairwise
 from typing import Any
 
 import jax
@@ -120,7 +121,7 @@ class Ontology:
             if not all(c[i] < b[i] < c[i + 1] for i in range(len(b))):
                 raise ValueError(f"{name}: boundaries {b} must lie strictly between centroids {c}")
         edges = self.stiffness_edges
-        if len(edges) != N_STIFFNESS_BINS - 1 or any(a > b for a, b in zip(edges, edges[1:])):
+        if len(edges) != N_STIFFNESS_BINS - 1 or any(a > b for a, b in pairwise(edges)):
             raise ValueError(
                 f"stiffness_edges must be {N_STIFFNESS_BINS - 1} non-decreasing values, got {edges}"
             )
@@ -143,7 +144,7 @@ class Ontology:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "Ontology":
+    def from_dict(cls, data: dict[str, Any]) -> Ontology:
         names = {f.name for f in dataclasses.fields(cls)}
         missing = names - set(data)
         if missing:

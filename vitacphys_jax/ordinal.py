@@ -29,7 +29,8 @@ _INIT_GAP = 0.2
 
 
 def ordered_cutpoints(theta0: jax.Array, gap: jax.Array) -> jax.Array:
-    """(2,) ascending cutpoints from the free parameters: (theta0, theta0 + softplus(gap) + MIN_GAP)."""
+    """(2,) ascending cutpoints from the free parameters:
+    (theta0, theta0 + softplus(gap) + MIN_GAP)."""
     theta0 = jnp.reshape(theta0, ())
     return jnp.stack([theta0, theta0 + jax.nn.softplus(jnp.reshape(gap, ())) + MIN_GAP])
 

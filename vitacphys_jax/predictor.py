@@ -17,8 +17,8 @@ projection takes the other stream alone. `no_text`: no text branch, F_fused = F_
 visual or tactile streams; the paper does not say what queries the text then, so a learned query
 vector of F_vt's width (2d) does, and F_fused is the gated text attention output alone.
 
-The diagnosis ladder's ablations (`config.LADDER_ABLATIONS`) have no visual streams. There is then no
-other modality to attend to, so the tactile features attend to themselves through the
+The diagnosis ladder's ablations (`config.LADDER_ABLATIONS`) have no visual streams. There is then
+no other modality to attend to, so the tactile features attend to themselves through the
 tactile-to-visual attention module, F_vt = mean over time of MHA(F_t, F_t, F_t) (B, d): the pooled
 vector still leaves through an attention output projection, GradNorm's last shared layer.
 """
@@ -107,8 +107,9 @@ class ViTacPhys(nn.Module):
     """The ViTacPhys predictor. `apply(variables, batch, train)` -> (outputs, aux).
 
     batch: the dict of docs/architecture.md (only the input keys the ablation needs are read):
-      rgb (B, 15, 90, 160, 3) uint8, tactile (B, 15, 180, 40, 1) uint8, rgb_flow (B, 14, 90, 160, 2),
-      tactile_flow (B, 14, 180, 40, 2), text (B, 257, D), text_mask (B, 257) bool.
+      rgb (B, 15, 90, 160, 3) uint8, tactile (B, 15, 180, 40, 1) uint8,
+      rgb_flow (B, 14, 90, 160, 2), tactile_flow (B, 14, 180, 40, 2), text (B, 257, D),
+      text_mask (B, 257) bool.
     outputs: {"mass": (B,), "friction": (B,)} ordinal scores ((B, 3) logits with head="ce") and
       {"stiffness": (B,)} normalised stiffness; float32.
     aux: "visual_features", "tactile_features" (B, 14, d); "vt_attention", "tv_attention"

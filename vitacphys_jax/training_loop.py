@@ -55,7 +55,8 @@ class NonFiniteLossError(FloatingPointError):
 
 
 class RunIncomplete(Exception):
-    """Training stopped before its last epoch (time budget or a requested stop), checkpoint saved."""
+    """Training stopped before its last epoch (time budget or a requested stop), checkpoint
+    saved."""
 
     def __init__(self, message: str, epoch: int, step: int):
         super().__init__(message)

@@ -156,17 +156,17 @@ def make_window_dataset(
         "text": ((n, TEXT_LEN, None), np.float16),
         "text_mask": ((n, TEXT_LEN), np.bool_),
     }
-    given = dict(
-        rgb=rgb,
-        tactile=tactile,
-        rgb_flow=rgb_flow,
-        tactile_flow=tactile_flow,
-        mass_class=mass_class,
-        friction_class=friction_class,
-        stiffness=stiffness,
-        text=text,
-        text_mask=text_mask,
-    )
+    given = {
+        "rgb": rgb,
+        "tactile": tactile,
+        "rgb_flow": rgb_flow,
+        "tactile_flow": tactile_flow,
+        "mass_class": mass_class,
+        "friction_class": friction_class,
+        "stiffness": stiffness,
+        "text": text,
+        "text_mask": text_mask,
+    }
     for name, (shape, dtype) in expected.items():
         value = given[name]
         ok_shape = len(value.shape) == len(shape) and all(

@@ -30,7 +30,9 @@ from vitacphys_jax.sim import world
 
 HEIGHT, WIDTH = 90, 160
 T_MAX = 10.0  # metres: "no hit"
-LIGHT_DIR = np.array([-0.35, -0.45, 0.82]) / np.linalg.norm([-0.35, -0.45, 0.82])  # towards the light
+LIGHT_DIR = np.array([-0.35, -0.45, 0.82]) / np.linalg.norm(
+    [-0.35, -0.45, 0.82]
+)  # towards the light
 AMBIENT = 0.32
 BULGE = 0.35  # sideways growth per unit of pinch compression (volume is roughly kept)
 
@@ -59,7 +61,7 @@ class Materials:
 
 @dataclasses.dataclass(frozen=True)
 class SceneLayout:
-    """Static facts about the drawn geoms of one embodiment's world (in `index.visual_geoms` order)."""
+    """Static facts about the drawn geoms of one embodiment's world (`index.visual_geoms` order)."""
 
     geoms: tuple[int, ...]  # model geom ids
     types: tuple[int, ...]  # mjtGeom codes
@@ -105,7 +107,11 @@ def materials(embodiment: str, specs) -> Materials:
         for part in spec.parts:
             k = geoms.index(ix.slot_geoms[part.slot])
             rgba[k], rgba2[k] = part.rgba, part.rgba2
-            texture[k], tex_param[k], gloss[k] = TEXTURE_CODE[part.texture], part.tex_param, part.gloss
+            texture[k], tex_param[k], gloss[k] = (
+                TEXTURE_CODE[part.texture],
+                part.tex_param,
+                part.gloss,
+            )
         for key, val in zip(out, (rgba, rgba2, texture, tex_param, gloss)):
             out[key].append(val)
     return Materials(**{k: jnp.asarray(np.stack(v)) for k, v in out.items()})
@@ -192,7 +198,14 @@ def _hit_capsule(o, d, size):
     return jnp.where(side_ok, t_side, jnp.where((dd >= 0) & (ts > 0), ts, T_MAX))
 
 
-_HIT = {PLANE: _hit_plane, BOX: _hit_box, ELLIPSOID: _hit_ellipsoid, SPHERE: _hit_ellipsoid, CYLINDER: _hit_cylinder, CAPSULE: _hit_capsule}
+_HIT = {
+    PLANE: _hit_plane,
+    BOX: _hit_box,
+    ELLIPSOID: _hit_ellipsoid,
+    SPHERE: _hit_ellipsoid,
+    CYLINDER: _hit_cylinder,
+    CAPSULE: _hit_capsule,
+}
 
 
 def _extent(types: np.ndarray, size_G3: jax.Array) -> jax.Array:
@@ -212,10 +225,18 @@ def _normal(type_, p, ext):
     on_x = (ax >= ay) & (ax >= az)
     on_y = ~on_x & (ay >= az)
     on_z = ~on_x & ~on_y
-    box = (jnp.where(on_x, jnp.sign(px), 0.0), jnp.where(on_y, jnp.sign(py), 0.0), jnp.where(on_z, jnp.sign(pz), 0.0))
+    box = (
+        jnp.where(on_x, jnp.sign(px), 0.0),
+        jnp.where(on_y, jnp.sign(py), 0.0),
+        jnp.where(on_z, jnp.sign(pz), 0.0),
+    )
     ell = (px / (ex * ex), py / (ey * ey), pz / (ez * ez))
     cap_face = jnp.abs(pz) >= ez - 1e-5
-    cyl = (jnp.where(cap_face, 0.0, px / (ex * ex)), jnp.where(cap_face, 0.0, py / (ey * ey)), jnp.where(cap_face, jnp.sign(pz), 0.0))
+    cyl = (
+        jnp.where(cap_face, 0.0, px / (ex * ex)),
+        jnp.where(cap_face, 0.0, py / (ey * ey)),
+        jnp.where(cap_face, jnp.sign(pz), 0.0),
+    )
     zc = jnp.clip(pz, -ey, ey)  # capsule: ext = (r, half-length, -)
     cap = (px, py, pz - zc)
     plane = (jnp.zeros_like(px), jnp.zeros_like(px), jnp.ones_like(px))
@@ -256,13 +277,21 @@ def _albedo(code, param, rgb, rgb2, p, ext):
         value = jnp.where(
             code == 1,
             stripes,
-            jnp.where(code == 2, c1 * speck, jnp.where(code == 3, band, jnp.where(code == 4, fill, jnp.where(code == 5, checker, c1)))),
+            jnp.where(
+                code == 2,
+                c1 * speck,
+                jnp.where(
+                    code == 3, band, jnp.where(code == 4, fill, jnp.where(code == 5, checker, c1))
+                ),
+            ),
         )
         out.append(value)
     return tuple(out)
 
 
-def deform_sizes(layout_: SceneLayout, size_G3: jax.Array, pos_offset_G3: jax.Array, jaw_q2: jax.Array):
+def deform_sizes(
+    layout_: SceneLayout, size_G3: jax.Array, pos_offset_G3: jax.Array, jaw_q2: jax.Array
+):
     """Shrink the object's main part along x by the jaws' compression, widen it across, and
     shift it towards the less compressed side. Returns (sizes, local x offsets)."""
     comp = jnp.maximum(jaw_q2[0] + jaw_q2[1], 0.0)
@@ -271,7 +300,9 @@ def deform_sizes(layout_: SceneLayout, size_G3: jax.Array, pos_offset_G3: jax.Ar
         s = size_G3[k]
         t = layout_.types[k]
         if t == BOX or t == ELLIPSOID:
-            new = jnp.array([s[0] - 0.5 * comp, s[1] + 0.5 * BULGE * comp, s[2] + 0.25 * BULGE * comp])
+            new = jnp.array(
+                [s[0] - 0.5 * comp, s[1] + 0.5 * BULGE * comp, s[2] + 0.25 * BULGE * comp]
+            )
         else:  # cylinder: (rx, ry, h) after _extent
             new = jnp.array([s[0] - 0.5 * comp, s[1] + 0.5 * BULGE * comp, s[2]])
         size_G3 = size_G3.at[k].set(jnp.maximum(new, 0.5 * world.HIDDEN_SIZE))
@@ -302,7 +333,9 @@ def cast(
         if not sel.size:
             continue
         R_S33 = geom_xmat_G33[sel]
-        d_S = tuple(sum(R_S33[:, j, i][:, None] * rays_P3[None, :, j] for j in range(3)) for i in range(3))
+        d_S = tuple(
+            sum(R_S33[:, j, i][:, None] * rays_P3[None, :, j] for j in range(3)) for i in range(3)
+        )
         o_S = tuple(o_G3[sel][:, i : i + 1] for i in range(3))
         t_SP = fn(o_S, d_S, ext_G3[sel])
         t_parts.append(jnp.where(visible_G[sel][:, None], t_SP, T_MAX))
@@ -346,7 +379,9 @@ def render(
     ext_G3, offset_G3 = deform_sizes(layout_, ext_G3, jnp.zeros_like(ext_G3), jaw_q2)
     rays_P3 = jnp.asarray(pixel_rays(layout_.fovy)) @ cam_mat_33.T  # world directions
     visible_G = mats.rgba[:, 3] > 0
-    t_P, hit_P, o_G3 = cast(layout_, geom_xpos_G3, geom_xmat_G33, ext_G3, offset_G3, visible_G, cam_pos_3, rays_P3)
+    t_P, hit_P, o_G3 = cast(
+        layout_, geom_xpos_G3, geom_xmat_G33, ext_G3, offset_G3, visible_G, cam_pos_3, rays_P3
+    )
     # Everything shading needs about the nearest geom -- frame, origin, extent, type, material --
     # picked by a one-hot product (K, G) x (G, P): one dense dot instead of per-pixel gathers,
     # which are slow on a CPU. Rows come out as contiguous (P,) channels.

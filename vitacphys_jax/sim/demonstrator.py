@@ -77,17 +77,27 @@ class OperatorConfig:
     creep_m: float = 0.0
 
     def __post_init__(self):
-        for name in ("mass_sigma", "friction_sigma", "stiffness_sigma", "width_sigma", "force_sigma"):
+        for name in (
+            "mass_sigma",
+            "friction_sigma",
+            "stiffness_sigma",
+            "width_sigma",
+            "force_sigma",
+        ):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"OperatorConfig: {name}={getattr(self, name)} not in [0, 1]")
         for name in ("safety", "f_min"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
-                raise ValueError(f"OperatorConfig: {name}={getattr(self, name)} must be 0 < lo <= hi")
+                raise ValueError(
+                    f"OperatorConfig: {name}={getattr(self, name)} must be 0 < lo <= hi"
+                )
         if not 0 < self.crush_fraction <= 1.0:
             raise ValueError(f"OperatorConfig: crush_fraction={self.crush_fraction} not in (0, 1]")
         if self.max_pinch_n <= self.f_min[1]:
-            raise ValueError(f"OperatorConfig: max_pinch_n={self.max_pinch_n} <= f_min {self.f_min}")
+            raise ValueError(
+                f"OperatorConfig: max_pinch_n={self.max_pinch_n} <= f_min {self.f_min}"
+            )
         if not 0.0 <= self.creep_m <= 0.05:
             raise ValueError(f"OperatorConfig: creep_m={self.creep_m} not in [0, 0.05] m")
         if self.shake_safety < 1.0 or self.slip_boost < 1.0 or self.max_boost < 1.0:
@@ -125,7 +135,9 @@ class DemoState:
     boost: jax.Array  # grip multiplier raised by felt slips
     rel_z: jax.Array  # object height relative to the wrist at the previous frame
     creep_ref: jax.Array  # relative height at the grasp or at the last creep correction
-    t_touch: jax.Array  # first frame the grasp closed (thumb and the opposing side touch); -1 before
+    t_touch: (
+        jax.Array
+    )  # first frame the grasp closed (thumb and the opposing side touch); -1 before
 
 
 def plan(
@@ -200,7 +212,10 @@ def _force_gain(lab: env_lib.Lab, k_est) -> jax.Array:
 
 def init(state: env_lib.State) -> DemoState:
     return DemoState(
-        target=state.data.ctrl[:6], t_touch=jnp.int32(-1), boost=jnp.float32(1.0), rel_z=_rel_z(state),
+        target=state.data.ctrl[:6],
+        t_touch=jnp.int32(-1),
+        boost=jnp.float32(1.0),
+        rel_z=_rel_z(state),
         creep_ref=_rel_z(state),
     )
 
@@ -209,7 +224,9 @@ def _rel_z(state: env_lib.State):
     return state.metrics["object_pos"][2] - state.metrics["wrist_pos"][2]
 
 
-def desired_forces(plan: Plan, demo: DemoState, state: env_lib.State, scaled: bool = False) -> jax.Array:
+def desired_forces(
+    plan: Plan, demo: DemoState, state: env_lib.State, scaled: bool = False
+) -> jax.Array:
     """Desired normal force per pad `(3,)` at this frame; `scaled` (static) applies the
     operator's force error (the person's program leaves it out)."""
     t = state.t.astype(jnp.float32)
@@ -249,7 +266,9 @@ def act(
         crept = (t_touch >= 0) & (creep_ref - rel_z > operator.creep_m) & ~plan.pinch
         slipped = slipped | crept
         creep_ref = jnp.where(crept, rel_z, creep_ref)
-    boost = jnp.where(slipped, jnp.minimum(demo.boost * operator.slip_boost, operator.max_boost), demo.boost)
+    boost = jnp.where(
+        slipped, jnp.minimum(demo.boost * operator.slip_boost, operator.max_boost), demo.boost
+    )
     demo = demo.replace(t_touch=t_touch, boost=boost, rel_z=rel_z, creep_ref=creep_ref)
     f_des_3 = desired_forces(plan, demo, state, scaled=operator.force_sigma > 0)
 

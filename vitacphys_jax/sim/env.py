@@ -206,11 +206,15 @@ class Lab:
         frac = u_where(0, tall, (0.55, 0.75), (0.40, 0.60))
         pad_z = jnp.clip(frac * height, 0.021, jnp.maximum(height - 0.008, 0.021))
         theta_c = self.theta_for_width(hx, 0)
-        wrist_z = pad_z - 0.5 * (self.pad_height(theta_c, 0) + self.pad_height(self.theta_for_width(hx, 1), 1))
+        wrist_z = pad_z - 0.5 * (
+            self.pad_height(theta_c, 0) + self.pad_height(self.theta_for_width(hx, 1), 1)
+        )
         yaw = object_yaw + 0.06 * jax.random.normal(k[1])
         c, s = jnp.cos(yaw), jnp.sin(yaw)
         ex, ey = jnp.array([c, s, 0.0]), jnp.array([-s, c, 0.0])
-        grasp = object_pos + ey * 0.004 * jax.random.normal(k[2]) + jnp.array([0.0, 0.0, 1.0]) * wrist_z
+        grasp = (
+            object_pos + ey * 0.004 * jax.random.normal(k[2]) + jnp.array([0.0, 0.0, 1.0]) * wrist_z
+        )
         clearance = jnp.maximum(jnp.abs(self._face_x[0, 0]) - hx, 0.004)
         offset = (
             ex * u(3, -0.3, 0.3) * clearance
@@ -247,7 +251,9 @@ class Lab:
         open_ = jnp.stack([self.theta_for_width(hx + 0.018, f) for f in range(3)])
         lo = self.spec.fingers[0].open_range[0]
         open_ = jnp.maximum(open_, lo)
-        return jnp.concatenate([posture["thumb_rot"][None], open_, jnp.stack([posture["curl"]] * 2)])
+        return jnp.concatenate(
+            [posture["thumb_rot"][None], open_, jnp.stack([posture["curl"]] * 2)]
+        )
 
     def reset(self, mx: mjx.Model, key: jax.Array, episode: Episode) -> tuple[State, dict]:
         """A fresh trial: object placed on the table, hand open at the approach start.
@@ -257,9 +263,13 @@ class Lab:
         ix = self.ix
         k_place, k_yaw, k_script, k_state = jax.random.split(key, 4)
         xy = jax.random.uniform(k_place, (2,), minval=-1.0, maxval=1.0) * self.config.object_xy_m
-        obj_yaw = jax.random.uniform(k_yaw, (), minval=-1.0, maxval=1.0) * self.config.object_yaw_rad
+        obj_yaw = (
+            jax.random.uniform(k_yaw, (), minval=-1.0, maxval=1.0) * self.config.object_yaw_rad
+        )
         obj_pos = jnp.array([xy[0], xy[1], episode.half[2] + 2e-4])
-        script, posture = self.sample_script(k_script, episode, obj_pos * jnp.array([1.0, 1.0, 0.0]), obj_yaw)
+        script, posture = self.sample_script(
+            k_script, episode, obj_pos * jnp.array([1.0, 1.0, 0.0]), obj_yaw
+        )
         hand_q = self.initial_hand(episode, posture)
         start = wrist_target(script, jnp.float32(0.0), jnp.int32(-1))
 
@@ -289,7 +299,9 @@ class Lab:
             info={},
         )
         state = self._observe(mx, state)
-        judge = outcomes_lib.init(state.metrics["object_pos"], episode.crush_mm, self.config.outcome)
+        judge = outcomes_lib.init(
+            state.metrics["object_pos"], episode.crush_mm, self.config.outcome
+        )
         return self._judge(state, judge), posture
 
     def _judge(self, state: State, judge: outcomes_lib.OutcomeState) -> State:
@@ -320,7 +332,9 @@ class Lab:
         key, k_tac = jax.random.split(state.key)
         normal_3, load_3 = tactile_lib.pad_forces(mx, d, ix)
         sdf_3RC = tactile_lib.footprint_sdf(mx, d, ix)
-        maps = tactile_lib.stack_pads(tactile_lib.pressure_maps(k_tac, normal_3, sdf_3RC, self.config.tactile))
+        maps = tactile_lib.stack_pads(
+            tactile_lib.pressure_maps(k_tac, normal_3, sdf_3RC, self.config.tactile)
+        )
         obj_pos = d.qpos[ix.object_qpos : ix.object_qpos + 3]
         wrist = d.qpos[jnp.array(ix.wrist_qpos)]
         jaw = d.qpos[jnp.array(ix.jaw_qpos)]
@@ -348,7 +362,11 @@ class Lab:
         the wrist follows its script continuously: a target that jumps once per frame would
         jerk the wrist by tens of m/s^2 and shake objects out of the grip.
         """
-        t_grasp = jnp.where((state.t_grasp < 0) & grasp_closed(state.obs["pad_force"], state.script.engaged), state.t, state.t_grasp)
+        t_grasp = jnp.where(
+            (state.t_grasp < 0) & grasp_closed(state.obs["pad_force"], state.script.engaged),
+            state.t,
+            state.t_grasp,
+        )
         hand_prev = state.data.ctrl[: hand_lib.N_ACTION]
         t0 = state.t.astype(jnp.float32)
 

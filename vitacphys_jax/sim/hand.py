@@ -32,7 +32,14 @@ import math
 import numpy as np
 
 FINGERS = ("thumb", "index", "middle")
-ACTUATED_JOINTS = ("thumb_rot", "thumb_flex", "index_flex", "middle_flex", "ring_flex", "little_flex")
+ACTUATED_JOINTS = (
+    "thumb_rot",
+    "thumb_flex",
+    "index_flex",
+    "middle_flex",
+    "ring_flex",
+    "little_flex",
+)
 WRIST_JOINTS = ("wrist_x", "wrist_y", "wrist_z", "wrist_yaw")
 N_ACTION = len(ACTUATED_JOINTS)
 
@@ -89,15 +96,25 @@ class HandSpec:
         if names != ("thumb", "index", "middle", "ring", "little"):
             raise ValueError(f"HandSpec {self.name!r}: fingers must be thumb..little, got {names}")
         if self.link_shape not in ("capsule", "box"):
-            raise ValueError(f"HandSpec {self.name!r}: link_shape={self.link_shape!r} not capsule|box")
+            raise ValueError(
+                f"HandSpec {self.name!r}: link_shape={self.link_shape!r} not capsule|box"
+            )
         for f in self.fingers:
             if not (f.proximal > 0 and f.distal > 0 and f.radius > 0):
                 raise ValueError(f"HandSpec {self.name!r}: finger {f.name} needs positive lengths")
-        for key in ("kp_thumb", "kp_finger", "kp_thumb_rot", "max_torque_thumb", "max_torque_finger"):
+        for key in (
+            "kp_thumb",
+            "kp_finger",
+            "kp_thumb_rot",
+            "max_torque_thumb",
+            "max_torque_finger",
+        ):
             if getattr(self, key) <= 0:
                 raise ValueError(f"HandSpec {self.name!r}: {key}={getattr(self, key)} must be > 0")
         if not 20.0 <= self.camera_fovy <= 120.0:
-            raise ValueError(f"HandSpec {self.name!r}: camera_fovy={self.camera_fovy} not in [20, 120]")
+            raise ValueError(
+                f"HandSpec {self.name!r}: camera_fovy={self.camera_fovy} not in [20, 120]"
+            )
 
 
 _PI = 3.141592653589793
@@ -105,11 +122,21 @@ _PI = 3.141592653589793
 HUMAN = HandSpec(
     name="human",
     fingers=(
-        FingerSpec("thumb", (-0.050, 0.0, -0.012), 0.0, 0.046, 0.038, 0.0105, -0.85, True, (-0.6, 1.2)),
-        FingerSpec("index", (0.050, 0.012, -0.012), _PI, 0.050, 0.040, 0.0090, -0.85, True, (-0.6, 1.2)),
-        FingerSpec("middle", (0.050, -0.012, -0.012), _PI, 0.052, 0.040, 0.0090, -0.85, True, (-0.6, 1.2)),
-        FingerSpec("ring", (0.040, -0.034, -0.010), _PI, 0.046, 0.034, 0.0085, 0.9, False, (0.0, 1.6)),
-        FingerSpec("little", (0.030, -0.052, -0.008), _PI, 0.038, 0.028, 0.0075, 0.9, False, (0.0, 1.6)),
+        FingerSpec(
+            "thumb", (-0.050, 0.0, -0.012), 0.0, 0.046, 0.038, 0.0105, -0.85, True, (-0.6, 1.2)
+        ),
+        FingerSpec(
+            "index", (0.050, 0.012, -0.012), _PI, 0.050, 0.040, 0.0090, -0.85, True, (-0.6, 1.2)
+        ),
+        FingerSpec(
+            "middle", (0.050, -0.012, -0.012), _PI, 0.052, 0.040, 0.0090, -0.85, True, (-0.6, 1.2)
+        ),
+        FingerSpec(
+            "ring", (0.040, -0.034, -0.010), _PI, 0.046, 0.034, 0.0085, 0.9, False, (0.0, 1.6)
+        ),
+        FingerSpec(
+            "little", (0.030, -0.052, -0.008), _PI, 0.038, 0.028, 0.0075, 0.9, False, (0.0, 1.6)
+        ),
     ),
     palm_half=(0.050, 0.045, 0.013),
     palm_rgba=(0.22, 0.30, 0.45, 1.0),  # dark blue knit glove
@@ -129,11 +156,21 @@ HUMAN = HandSpec(
 ROBOT = HandSpec(
     name="robot",
     fingers=(
-        FingerSpec("thumb", (-0.054, 0.0, -0.016), 0.0, 0.050, 0.034, 0.0095, -1.0, True, (-0.55, 1.1)),
-        FingerSpec("index", (0.054, 0.013, -0.016), _PI, 0.054, 0.036, 0.0085, -1.0, True, (-0.55, 1.1)),
-        FingerSpec("middle", (0.054, -0.013, -0.016), _PI, 0.054, 0.036, 0.0085, -1.0, True, (-0.55, 1.1)),
-        FingerSpec("ring", (0.046, -0.036, -0.016), _PI, 0.050, 0.032, 0.0080, 1.0, False, (0.0, 1.5)),
-        FingerSpec("little", (0.038, -0.056, -0.016), _PI, 0.044, 0.028, 0.0075, 1.0, False, (0.0, 1.5)),
+        FingerSpec(
+            "thumb", (-0.054, 0.0, -0.016), 0.0, 0.050, 0.034, 0.0095, -1.0, True, (-0.55, 1.1)
+        ),
+        FingerSpec(
+            "index", (0.054, 0.013, -0.016), _PI, 0.054, 0.036, 0.0085, -1.0, True, (-0.55, 1.1)
+        ),
+        FingerSpec(
+            "middle", (0.054, -0.013, -0.016), _PI, 0.054, 0.036, 0.0085, -1.0, True, (-0.55, 1.1)
+        ),
+        FingerSpec(
+            "ring", (0.046, -0.036, -0.016), _PI, 0.050, 0.032, 0.0080, 1.0, False, (0.0, 1.5)
+        ),
+        FingerSpec(
+            "little", (0.038, -0.056, -0.016), _PI, 0.044, 0.028, 0.0075, 1.0, False, (0.0, 1.5)
+        ),
     ),
     palm_half=(0.056, 0.050, 0.016),
     palm_rgba=(0.12, 0.12, 0.13, 1.0),  # anodised black
@@ -187,7 +224,8 @@ def _finger_xml(spec: HandSpec, f: FingerSpec) -> str:
             'armature="0.002" damping="0.3"/>'
         )
     lines.append(
-        f'<joint name="{f.name}_flex" type="hinge" axis="0 -1 0" range="{lo:.4g} {hi:.4g}" {joint_common}/>'
+        f'<joint name="{f.name}_flex" type="hinge" axis="0 -1 0" range="{lo:.4g} {hi:.4g}" '
+        f"{joint_common}/>"
     )
     lines.append(_link_geom(spec, f"{f.name}_proximal", f.proximal, f.radius))
     if f.has_pad:
@@ -200,7 +238,8 @@ def _finger_xml(spec: HandSpec, f: FingerSpec) -> str:
         # Fingers without pads never touch anything: a fixed curl instead of a coupled joint
         # saves a degree of freedom and a constraint row per step.
         lines.append(
-            f'<body name="{f.name}_distal" pos="0 0 {-f.proximal:.5g}" euler="0 {-f.coupling * 0.6:.4g} 0">'
+            f'<body name="{f.name}_distal" pos="0 0 {-f.proximal:.5g}" '
+            f'euler="0 {-f.coupling * 0.6:.4g} 0">'
         )
     lines.append(_link_geom(spec, f"{f.name}_distal_link", f.distal, f.radius * 0.92))
     if f.has_pad:
@@ -215,16 +254,21 @@ def _finger_xml(spec: HandSpec, f: FingerSpec) -> str:
         # degenerate to corner points. condim 4 adds the torsional friction a fingertip's finite
         # patch has, without which a point-contact pinch lets objects spin about the pinch axis.
         lines.append(
-            f'<geom name="pad_{f.name}_skin" type="box" size="{tx} {ty} {tz}" pos="{px:.5g} 0 {pz:.5g}" '
+            f'<geom name="pad_{f.name}_skin" type="box" size="{tx} {ty} {tz}" '
+            f'pos="{px:.5g} 0 {pz:.5g}" '
             f'contype="0" conaffinity="0" group="1" rgba="{_fmt(spec.pad_rgba)}" mass="0.004"/>'
         )
         cx = px + tx + PAD_DOME_PEAK - PAD_DOME_RADIUS
         lines.append(
-            f'<geom name="pad_{f.name}" type="sphere" size="{PAD_DOME_RADIUS}" pos="{cx:.6g} 0 {pz:.5g}" '
+            f'<geom name="pad_{f.name}" type="sphere" size="{PAD_DOME_RADIUS}" '
+            f'pos="{cx:.6g} 0 {pz:.5g}" '
             f'contype="{contype}" conaffinity="0" condim="4" friction="0.1 0.0005 0.0001" '
             f'solref="0.01 1" solimp="0.9 0.95 0.001" group="3" rgba="1 1 1 0" mass="0"/>'
         )
-        lines.append(f'<site name="pad_{f.name}_face" pos="{px + tx + PAD_DOME_PEAK:.6g} 0 {pz:.5g}" size="0.001"/>')
+        lines.append(
+            f'<site name="pad_{f.name}_face" pos="{px + tx + PAD_DOME_PEAK:.6g} 0 {pz:.5g}" '
+            'size="0.001"/>'
+        )
     lines.append("</body>")
     lines.append("</body>")
     return "\n".join(lines)
@@ -258,11 +302,13 @@ def hand_body_xml(spec: HandSpec) -> str:
   <inertial pos="0 0 0.01" mass="0.35" diaginertia="6e-4 6e-4 8e-4"/>
   <geom name="palm" type="{palm_type}" size="{px} {py} {pz}" contype="0" conaffinity="0" group="1"
         rgba="{_fmt(spec.palm_rgba)}"/>
-  <geom name="forearm" type="capsule" size="{0.024 if palm_type == 'ellipsoid' else 0.026} 0.05"
-        pos="0 -0.02 0.07" euler="0.35 0 0" contype="0" conaffinity="0" group="1" rgba="{_fmt(spec.palm_rgba)}"/>
+  <geom name="forearm" type="capsule" size="{0.024 if palm_type == "ellipsoid" else 0.026} 0.05"
+        pos="0 -0.02 0.07" euler="0.35 0 0" contype="0" conaffinity="0" group="1"
+        rgba="{_fmt(spec.palm_rgba)}"/>
   <geom name="camera_mount" type="box" size="0.008 0.012 0.006" pos="{_fmt(spec.camera_pos)}"
         contype="0" conaffinity="0" group="3" rgba="0.1 0.1 0.1 1"/>
-  <camera name="wrist_cam" pos="{_fmt(spec.camera_pos)}" xyaxes="{_fmt(xy)}" fovy="{spec.camera_fovy}"/>
+  <camera name="wrist_cam" pos="{_fmt(spec.camera_pos)}" xyaxes="{_fmt(xy)}"
+          fovy="{spec.camera_fovy}"/>
   {fingers}
 </body>
 """
@@ -282,7 +328,9 @@ def hand_actuator_xml(spec: HandSpec) -> str:
         pos_act("thumb_rot", spec.kp_thumb_rot, 0.15, -0.35, 0.35, 2.0),
         pos_act("thumb_flex", spec.kp_thumb, 0.25, *f["thumb"].open_range, spec.max_torque_thumb),
         pos_act("index_flex", spec.kp_finger, 0.14, *f["index"].open_range, spec.max_torque_finger),
-        pos_act("middle_flex", spec.kp_finger, 0.14, *f["middle"].open_range, spec.max_torque_finger),
+        pos_act(
+            "middle_flex", spec.kp_finger, 0.14, *f["middle"].open_range, spec.max_torque_finger
+        ),
         pos_act("ring_flex", spec.kp_finger * 0.5, 0.08, *f["ring"].open_range, 1.0),
         pos_act("little_flex", spec.kp_finger * 0.5, 0.08, *f["little"].open_range, 1.0),
         '<position name="act_wrist_x" joint="wrist_x" kp="5000" kv="0" ctrlrange="-0.4 0.4"/>',

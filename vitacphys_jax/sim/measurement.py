@@ -28,8 +28,7 @@ import numpy as np
 from vitacphys_jax import annotation
 from vitacphys_jax.sim import hand as hand_lib
 from vitacphys_jax.sim import tactile as tactile_lib
-from vitacphys_jax.sim import tilt_rig
-from vitacphys_jax.sim import world
+from vitacphys_jax.sim import tilt_rig, world
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,22 +44,50 @@ class MeasurementConfig:
     tilt_rate_deg_s: tuple[float, float] = (7.0, 9.0)
     friction_trial_sigma: float = 0.04
     angle_reading_sigma_deg: float = 0.3
-    calib_loads_n: tuple[float, ...] = (0.3, 0.6, 1.0, 2.0, 4.0, 6.0, 9.0, 12.0, 16.0, 20.0, 25.0, 30.0)
+    calib_loads_n: tuple[float, ...] = (
+        0.3,
+        0.6,
+        1.0,
+        2.0,
+        4.0,
+        6.0,
+        9.0,
+        12.0,
+        16.0,
+        20.0,
+        25.0,
+        30.0,
+    )
     calib_repeats: int = 3
     indenter_radius_m: float = 0.006
     indenter_depth_m: float = 3e-4
 
     def __post_init__(self):
         if self.n_trials < 2:
-            raise ValueError(f"MeasurementConfig: n_trials={self.n_trials} must be >= 2 (sample std)")
+            raise ValueError(
+                f"MeasurementConfig: n_trials={self.n_trials} must be >= 2 (sample std)"
+            )
         if not 0 < self.pinch_cutoff_hz < world.FPS / 2:
-            raise ValueError(f"MeasurementConfig: pinch_cutoff_hz={self.pinch_cutoff_hz} not in (0, {world.FPS / 2})")
+            raise ValueError(
+                f"MeasurementConfig: pinch_cutoff_hz={self.pinch_cutoff_hz} not in "
+                f"(0, {world.FPS / 2})"
+            )
         lo, hi = self.tilt_rate_deg_s
         if not 0 < lo <= hi:
-            raise ValueError(f"MeasurementConfig: tilt_rate_deg_s={self.tilt_rate_deg_s} must be 0 < lo <= hi")
+            raise ValueError(
+                f"MeasurementConfig: tilt_rate_deg_s={self.tilt_rate_deg_s} must be 0 < lo <= hi"
+            )
         if len(self.calib_loads_n) < 3 or min(self.calib_loads_n) <= 0:
-            raise ValueError(f"MeasurementConfig: calib_loads_n={self.calib_loads_n} needs >= 3 positive loads")
-        for name in ("scale_sigma_g", "scale_rel_sigma", "mocap_sigma_mm", "friction_trial_sigma", "angle_reading_sigma_deg"):
+            raise ValueError(
+                f"MeasurementConfig: calib_loads_n={self.calib_loads_n} needs >= 3 positive loads"
+            )
+        for name in (
+            "scale_sigma_g",
+            "scale_rel_sigma",
+            "mocap_sigma_mm",
+            "friction_trial_sigma",
+            "angle_reading_sigma_deg",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"MeasurementConfig: {name}={getattr(self, name)} must be >= 0")
 
@@ -115,10 +142,14 @@ def stiffness_from_pinch(
     markers_mm = 1000.0 * np.asarray(separation_m_T, np.float64)
     markers_mm = markers_mm + cfg.mocap_sigma_mm * rng.standard_normal(markers_mm.shape)
     compression_mm = markers_mm[0] - markers_mm
-    return annotation.measure_stiffness(force_T, compression_mm, world.FPS, cutoff_hz=cfg.pinch_cutoff_hz)
+    return annotation.measure_stiffness(
+        force_T, compression_mm, world.FPS, cutoff_hz=cfg.pinch_cutoff_hz
+    )
 
 
-def friction_trials(rng: np.random.Generator, friction: np.ndarray, cfg: MeasurementConfig, tilt_cfg=None) -> np.ndarray:
+def friction_trials(
+    rng: np.random.Generator, friction: np.ndarray, cfg: MeasurementConfig, tilt_cfg=None
+) -> np.ndarray:
     """`(N, n_trials)` measured friction coefficients of N objects (NaN where nothing slid)."""
     tilt_cfg = tilt_cfg or tilt_rig.TiltConfig()
     mu_N = np.asarray(friction, np.float64)
@@ -136,7 +167,11 @@ def friction_trials(rng: np.random.Generator, friction: np.ndarray, cfg: Measure
 def object_row(spec, mass_g: np.ndarray, stiffness: np.ndarray, friction: np.ndarray) -> dict:
     """One objects.csv row: measured means, sample stds and raw trials, true values, appearance."""
     row = {"object_id": spec.object_id, "name": spec.name, "category": spec.category}
-    for key, values in (("mass_g", mass_g), ("stiffness_n_per_mm", stiffness), ("friction", friction)):
+    for key, values in (
+        ("mass_g", mass_g),
+        ("stiffness_n_per_mm", stiffness),
+        ("friction", friction),
+    ):
         mean, std = annotation.trial_stats(values)
         row[f"{key}_mean"], row[f"{key}_std"] = mean, std
         for i, v in enumerate(values, start=1):

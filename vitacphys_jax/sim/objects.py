@@ -96,12 +96,20 @@ class ObjectSpec:
         if not 0.05 <= self.friction <= 2.0:
             raise ValueError(f"{where}: friction={self.friction} outside [0.05, 2]")
         if not 0.01 <= self.stiffness_n_per_mm <= 500:
-            raise ValueError(f"{where}: stiffness_n_per_mm={self.stiffness_n_per_mm} outside [0.01, 500]")
+            raise ValueError(
+                f"{where}: stiffness_n_per_mm={self.stiffness_n_per_mm} outside [0.01, 500]"
+            )
         if not 0 < self.max_compression_mm <= 2000 * self.half[0]:
-            raise ValueError(f"{where}: max_compression_mm={self.max_compression_mm} exceeds the width")
+            raise ValueError(
+                f"{where}: max_compression_mm={self.max_compression_mm} exceeds the width"
+            )
         if self.crush_mm <= 0:
             raise ValueError(f"{where}: crush_mm={self.crush_mm} must be > 0")
-        if not self.parts or self.parts[0].slot not in ("vis_main_box", "vis_main_cyl", "vis_main_ell"):
+        if not self.parts or self.parts[0].slot not in (
+            "vis_main_box",
+            "vis_main_cyl",
+            "vis_main_ell",
+        ):
             raise ValueError(f"{where}: the first visual part must be a main slot")
         slots = [p.slot for p in self.parts]
         if len(set(slots)) != len(slots):

@@ -82,7 +82,9 @@ class OutcomeConfig:
         if not self.hold_s > 0 or not self.fps > 0:
             raise ValueError(f"OutcomeConfig: hold_s={self.hold_s} and fps={self.fps} must be > 0")
         if not self.lift_m > 0 or not self.slip_m > 0:
-            raise ValueError(f"OutcomeConfig: lift_m={self.lift_m}, slip_m={self.slip_m} must be > 0")
+            raise ValueError(
+                f"OutcomeConfig: lift_m={self.lift_m}, slip_m={self.slip_m} must be > 0"
+            )
         if self.window_frames < 2:
             raise ValueError(f"OutcomeConfig: gbar_window_s={self.gbar_window_s} is under 2 frames")
         if self.search_frames < self.window_frames:
@@ -91,7 +93,9 @@ class OutcomeConfig:
                 f"gbar_window_s={self.gbar_window_s}"
             )
         if not 0.0 <= self.over_force_score <= 1.0:
-            raise ValueError(f"OutcomeConfig: over_force_score={self.over_force_score} not in [0, 1]")
+            raise ValueError(
+                f"OutcomeConfig: over_force_score={self.over_force_score} not in [0, 1]"
+            )
         if len(self.calib_a) != 3 or len(self.calib_b) != 3 or min(self.calib_a) <= 0:
             raise ValueError(f"OutcomeConfig: calib_a={self.calib_a}, calib_b={self.calib_b}")
 
@@ -138,7 +142,9 @@ def pad_readings(tactile_HW) -> jax.Array:
     x_PN = jnp.asarray(tactile_HW).reshape(3, -1).astype(jnp.float32)
     count_P = jnp.sum(x_PN > 0, axis=-1)
     total_P = jnp.sum(x_PN, axis=-1)
-    return jnp.where(count_P > 0, total_P / jnp.maximum(count_P, 1).astype(jnp.float32) / 255.0, 0.0)
+    return jnp.where(
+        count_P > 0, total_P / jnp.maximum(count_P, 1).astype(jnp.float32) / 255.0, 0.0
+    )
 
 
 def grasp_signal(s_3) -> jax.Array:
@@ -194,7 +200,9 @@ def update(
     dropped = state.dropped | (live & slipped)
     held = jnp.where(live & lifted & ~dropped, state.held_frames + 1, state.held_frames)
     comp_mm = jnp.asarray(compression_m, f32) * 1000.0
-    max_comp = jnp.where(live, jnp.maximum(state.max_compression_mm, comp_mm), state.max_compression_mm)
+    max_comp = jnp.where(
+        live, jnp.maximum(state.max_compression_mm, comp_mm), state.max_compression_mm
+    )
     s_3 = pad_readings(tactile_HW)
     g_L = jnp.where(live, jnp.concatenate([state.g_L[1:], grasp_signal(s_3)[None]]), state.g_L)
     force_new = grasp_force_n(s_3, config)[None]
@@ -215,7 +223,9 @@ def over_force(state: OutcomeState) -> jax.Array:
 def classify(state: OutcomeState, config: OutcomeConfig = DEFAULT) -> jax.Array:
     """int32 outcome code: `CLEAN`, `OVER_FORCE` or `FAILURE` (`OUTCOMES` index)."""
     success = _succeeded(state.lifted, state.dropped, state.held_frames, config)
-    return jnp.where(success, jnp.where(over_force(state), OVER_FORCE, CLEAN), FAILURE).astype(jnp.int32)
+    return jnp.where(success, jnp.where(over_force(state), OVER_FORCE, CLEAN), FAILURE).astype(
+        jnp.int32
+    )
 
 
 def score(state: OutcomeState, config: OutcomeConfig = DEFAULT) -> jax.Array:

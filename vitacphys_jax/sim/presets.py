@@ -69,10 +69,16 @@ class GeneratorPreset:
     def __post_init__(self):
         robot = self.embodiment == "robot"
         if self.per_category is not None and self.per_category < (1 if robot else 3):
-            raise ValueError(f"preset {self.name}: per_category={self.per_category} must be >= 3 (held-out splits)")
-        if robot and (self.protocols != ("vertical",) or self.hold_s is None or not self.hold_s > 0):
             raise ValueError(
-                f"preset {self.name}: robot presets teleoperate the vertical protocol with a hold_s > 0, "
+                f"preset {self.name}: per_category={self.per_category} must be >= 3 "
+                "(held-out splits)"
+            )
+        if robot and (
+            self.protocols != ("vertical",) or self.hold_s is None or not self.hold_s > 0
+        ):
+            raise ValueError(
+                f"preset {self.name}: robot presets teleoperate the vertical protocol with a "
+                "hold_s > 0, "
                 f"got protocols={self.protocols}, hold_s={self.hold_s}"
             )
         if not robot and (self.hold_s is not None or self.max_objects is not None):
@@ -80,14 +86,22 @@ class GeneratorPreset:
         if self.max_objects is not None and self.max_objects < 1:
             raise ValueError(f"preset {self.name}: max_objects={self.max_objects} must be >= 1")
         if self.trials_per_protocol < 1:
-            raise ValueError(f"preset {self.name}: trials_per_protocol={self.trials_per_protocol} must be >= 1")
+            raise ValueError(
+                f"preset {self.name}: trials_per_protocol={self.trials_per_protocol} must be >= 1"
+            )
         bad = [p for p in self.protocols if p not in ("vertical", "shaking")]
         if bad or not self.protocols:
-            raise ValueError(f"preset {self.name}: protocols={self.protocols} must be vertical/shaking")
+            raise ValueError(
+                f"preset {self.name}: protocols={self.protocols} must be vertical/shaking"
+            )
         if self.measurement_trials < 2:
-            raise ValueError(f"preset {self.name}: measurement_trials={self.measurement_trials} must be >= 2")
+            raise ValueError(
+                f"preset {self.name}: measurement_trials={self.measurement_trials} must be >= 2"
+            )
         if self.n_frames < 45:
-            raise ValueError(f"preset {self.name}: n_frames={self.n_frames} < 45 leaves no room for contact")
+            raise ValueError(
+                f"preset {self.name}: n_frames={self.n_frames} < 45 leaves no room for contact"
+            )
         for key in ("batch_cpu", "batch_gpu", "render_chunk_cpu", "render_chunk_gpu"):
             if getattr(self, key) < 1:
                 raise ValueError(f"preset {self.name}: {key}={getattr(self, key)} must be >= 1")
@@ -103,19 +117,38 @@ class GeneratorPreset:
 PRESETS = {
     "paper": GeneratorPreset(name="paper", per_category=None, trials_per_protocol=15),
     "default": GeneratorPreset(name="default", per_category=None, trials_per_protocol=2),
-    "tiny": GeneratorPreset(name="tiny", per_category=3, trials_per_protocol=1, measurement_trials=2, batch_cpu=24),
+    "tiny": GeneratorPreset(
+        name="tiny", per_category=3, trials_per_protocol=1, measurement_trials=2, batch_cpu=24
+    ),
     # Robot batches of 32 on the CPU: the generator keeps a batch's whole trials in memory.
     "robot": GeneratorPreset(
-        name="robot", per_category=None, trials_per_protocol=10, protocols=("vertical",),
-        embodiment="robot", hold_s=5.0, batch_cpu=32,
+        name="robot",
+        per_category=None,
+        trials_per_protocol=10,
+        protocols=("vertical",),
+        embodiment="robot",
+        hold_s=5.0,
+        batch_cpu=32,
     ),
     "robot-default": GeneratorPreset(
-        name="robot-default", per_category=None, trials_per_protocol=2, protocols=("vertical",),
-        embodiment="robot", hold_s=5.0, batch_cpu=32,
+        name="robot-default",
+        per_category=None,
+        trials_per_protocol=2,
+        protocols=("vertical",),
+        embodiment="robot",
+        hold_s=5.0,
+        batch_cpu=32,
     ),
     "robot-tiny": GeneratorPreset(
-        name="robot-tiny", per_category=1, trials_per_protocol=1, protocols=("vertical",),
-        measurement_trials=2, embodiment="robot", hold_s=1.0, max_objects=4, batch_cpu=4,
+        name="robot-tiny",
+        per_category=1,
+        trials_per_protocol=1,
+        protocols=("vertical",),
+        measurement_trials=2,
+        embodiment="robot",
+        hold_s=1.0,
+        max_objects=4,
+        batch_cpu=4,
     ),
 }
 

@@ -69,7 +69,9 @@ class Graspability:
     eligible: bool
 
 
-def graspability(spec: ObjectSpec, width_range_m: tuple[float, float], grip_limit: float) -> Graspability:
+def graspability(
+    spec: ObjectSpec, width_range_m: tuple[float, float], grip_limit: float
+) -> Graspability:
     f_need = SAFETY * spec.mass_kg * (GRAVITY + LIFT_ACCEL) / (2.0 * spec.friction)
     f_crush = spec.stiffness_n_per_mm * spec.crush_mm / 2.0 if spec.deformable else math.inf
     lo, hi = width_range_m

@@ -37,12 +37,18 @@ def episodes_from_specs(specs, protocols) -> env_lib.Episode:
         friction=jnp.asarray(np.array([s.friction for s in specs], dtype=np.float32)),
         stiffness=jnp.asarray(np.array([s.stiffness_n_per_mm for s in specs], dtype=np.float32)),
         crush_mm=jnp.asarray(np.array([min(s.crush_mm, 1e6) for s in specs], dtype=np.float32)),
-        protocol=jnp.asarray(np.array([env_lib.PROTOCOLS.index(p) for p in protocols], dtype=np.int32)),
+        protocol=jnp.asarray(
+            np.array([env_lib.PROTOCOLS.index(p) for p in protocols], dtype=np.int32)
+        ),
     )
 
 
 def trial(
-    lab: env_lib.Lab, mx: mjx.Model, key: jax.Array, episode: env_lib.Episode, n_frames: int,
+    lab: env_lib.Lab,
+    mx: mjx.Model,
+    key: jax.Array,
+    episode: env_lib.Episode,
+    n_frames: int,
     belief: env_lib.Episode | None = None,
     operator: demonstrator.OperatorConfig = demonstrator.HUMAN_OPERATOR,
 ) -> dict:
@@ -90,7 +96,8 @@ def trial(
 
 @functools.cache
 def compiled_trials(
-    embodiment: str, n_frames: int,
+    embodiment: str,
+    n_frames: int,
     operator: demonstrator.OperatorConfig = demonstrator.HUMAN_OPERATOR,
     env_config: env_lib.EnvConfig = DEFAULT_ENV,
 ):
@@ -126,7 +133,12 @@ class StaticAxes:
 
 
 def simulate(
-    embodiment: str, specs, protocols, keys, n_frames: int, beliefs=None,
+    embodiment: str,
+    specs,
+    protocols,
+    keys,
+    n_frames: int,
+    beliefs=None,
     operator: demonstrator.OperatorConfig = demonstrator.HUMAN_OPERATOR,
     env_config: env_lib.EnvConfig = DEFAULT_ENV,
 ) -> dict:
@@ -176,15 +188,26 @@ def compiled_render(embodiment: str, chunk: int):
     def poses(mx, qpos):
         d = mjx.make_data(mx).replace(qpos=qpos)
         d = mjx.camlight(mx, mjx.kinematics(mx, d))
-        return (d.geom_xpos[geoms], d.geom_xmat[geoms], mx.geom_size[geoms], d.cam_xpos[0], d.cam_xmat[0], qpos[jaws])
+        return (
+            d.geom_xpos[geoms],
+            d.geom_xmat[geoms],
+            mx.geom_size[geoms],
+            d.cam_xpos[0],
+            d.cam_xmat[0],
+            qpos[jaws],
+        )
 
     @functools.partial(jax.jit, static_argnums=(1,))
     def run(mx_b, in_axes, qpos_BFq, mats_B):
         B, F = qpos_BFq.shape[:2]
-        pose_BF = jax.vmap(jax.vmap(poses, in_axes=(None, 0)), in_axes=(in_axes.tree, 0))(mx_b, qpos_BFq)
+        pose_BF = jax.vmap(jax.vmap(poses, in_axes=(None, 0)), in_axes=(in_axes.tree, 0))(
+            mx_b, qpos_BFq
+        )
         flat = jax.tree_util.tree_map(lambda x: x.reshape((B * F,) + x.shape[2:]), pose_BF)
         mats = jax.tree_util.tree_map(lambda x: jnp.repeat(x, F, axis=0), mats_B)
-        imgs = jax.lax.map(lambda a: camera.render(lay, *a[0], a[1]), (flat, mats), batch_size=chunk)
+        imgs = jax.lax.map(
+            lambda a: camera.render(lay, *a[0], a[1]), (flat, mats), batch_size=chunk
+        )
         return imgs.reshape(B, F, camera.HEIGHT, camera.WIDTH, 3)
 
     return run

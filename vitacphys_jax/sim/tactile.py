@@ -51,13 +51,17 @@ class TactileConfig:
 
     def __post_init__(self):
         if len(self.calib_a) != 3 or len(self.calib_b) != 3:
-            raise ValueError(f"TactileConfig: calib_a/calib_b need 3 pads, got {self.calib_a}, {self.calib_b}")
+            raise ValueError(
+                f"TactileConfig: calib_a/calib_b need 3 pads, got {self.calib_a}, {self.calib_b}"
+            )
         if min(self.calib_a) <= 0:
             raise ValueError(f"TactileConfig: calib_a={self.calib_a} must be > 0")
         if min(self.calib_b) < 0:
             raise ValueError(f"TactileConfig: calib_b={self.calib_b} must be >= 0")
         if self.reach_m <= 0 or self.reach_per_n < 0:
-            raise ValueError(f"TactileConfig: reach_m={self.reach_m}, reach_per_n={self.reach_per_n}")
+            raise ValueError(
+                f"TactileConfig: reach_m={self.reach_m}, reach_per_n={self.reach_per_n}"
+            )
         if self.gamma <= 0:
             raise ValueError(f"TactileConfig: gamma={self.gamma} must be > 0")
         if self.noise_counts < 0 or self.gain_sigma < 0:
@@ -103,13 +107,19 @@ def contact_forces_world(mx: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Arr
     width = int(n_rows_C.max())
     valid_CR = jnp.asarray(np.arange(width)[None, :] < n_rows_C[:, None])
     rows_CR = jnp.maximum(adr_C, 0)[:, None] + jnp.arange(width)[None, :]
-    r_CR = jnp.where(valid_CR, d._impl.efc_force[jnp.minimum(rows_CR, d._impl.efc_force.shape[0] - 1)], 0.0)
+    r_CR = jnp.where(
+        valid_CR, d._impl.efc_force[jnp.minimum(rows_CR, d._impl.efc_force.shape[0] - 1)], 0.0
+    )
     active_C = (adr_C >= 0) & (c.dist < 0)
     fn_C = jnp.sum(r_CR, axis=1)
     t1_C = (r_CR[:, 0] - r_CR[:, 1]) * c.friction[:, 0]
     t2_C = (r_CR[:, 2] - r_CR[:, 3]) * c.friction[:, 1]
     frame_C33 = c.frame
-    force_C3 = fn_C[:, None] * frame_C33[:, 0] + t1_C[:, None] * frame_C33[:, 1] + t2_C[:, None] * frame_C33[:, 2]
+    force_C3 = (
+        fn_C[:, None] * frame_C33[:, 0]
+        + t1_C[:, None] * frame_C33[:, 1]
+        + t2_C[:, None] * frame_C33[:, 2]
+    )
     force_C3 = jnp.where(active_C[:, None], force_C3, 0.0)
     return force_C3, frame_C33[:, 0]
 
@@ -183,7 +193,9 @@ def pressure_maps(
     scale_3 = 255.0 * s_target_3 / jnp.maximum(mean_load_3, 1e-12)
     counts_3RC = scale_3[:, None, None] * load_3RC * jnp.asarray(gain_pattern(cfg))
     noise_3RC = cfg.noise_counts * jax.random.normal(key, counts_3RC.shape)
-    counts_3RC = jnp.where(loaded_3RC & (s_target_3[:, None, None] > 0), counts_3RC + noise_3RC, 0.0)
+    counts_3RC = jnp.where(
+        loaded_3RC & (s_target_3[:, None, None] > 0), counts_3RC + noise_3RC, 0.0
+    )
     return jnp.clip(jnp.round(counts_3RC), 0, 255).astype(jnp.uint8)
 
 

@@ -1,4 +1,4 @@
-"""The robot's teleoperator: the paper's expert, driving the `robot` hand with the vertical protocol.
+"""The robot's teleoperator: the paper's expert, driving the `robot` hand in the vertical protocol.
 
 The paper collects robot demonstrations by glove teleoperation of the same pinch-lift, where
 "the operator applies stronger grip forces to objects with lower friction coefficients while

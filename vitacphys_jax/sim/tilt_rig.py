@@ -24,7 +24,6 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-
 RIG_TIMESTEP = 0.004  # s
 # Soft contacts creep under a tangential load below the friction limit (a solver artefact, not
 # static friction); on the rig it would read as early sliding, most for slippery-looking high-mu
@@ -58,6 +57,9 @@ class TiltConfig:
 
 def rig_xml() -> str:
     hx, hy, hz = COUPON_HALF
+    ixx = COUPON_MASS * (hy**2 + hz**2) / 3
+    iyy = COUPON_MASS * (hx**2 + hz**2) / 3
+    izz = COUPON_MASS * (hx**2 + hy**2) / 3
     return f"""
 <mujoco model="vitacphys_tilt_rig">
   <option timestep="{RIG_TIMESTEP}" integrator="implicitfast" solver="Newton" cone="pyramidal"
@@ -69,7 +71,7 @@ def rig_xml() -> str:
     <geom name="silicone" type="plane" size="1 1 0.01" friction="0.1 0.005 0.0001" condim="3"/>
     <body name="coupon" pos="0 0 {hz}">
       <freejoint name="coupon_free"/>
-      <inertial pos="0 0 0" mass="{COUPON_MASS}" diaginertia="{COUPON_MASS * (hy**2 + hz**2) / 3:.6g} {COUPON_MASS * (hx**2 + hz**2) / 3:.6g} {COUPON_MASS * (hx**2 + hy**2) / 3:.6g}"/>
+      <inertial pos="0 0 0" mass="{COUPON_MASS}" diaginertia="{ixx:.6g} {iyy:.6g} {izz:.6g}"/>
       <geom name="coupon" type="box" size="{hx} {hy} {hz}" friction="0.5 0.005 0.0001" condim="3"
             solref="0.01 1"/>
     </body>
@@ -78,7 +80,7 @@ def rig_xml() -> str:
 """
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def rig_model() -> tuple[mujoco.MjModel, mjx.Model]:
     m = mujoco.MjModel.from_xml_string(rig_xml())
     return m, mjx.put_model(m)
@@ -107,7 +109,7 @@ def _trial(mx: mjx.Model, friction, rate_rad_s, n_steps: int, record_every: int)
     return theta_S, speed_S
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _compiled(n_steps: int, record_every: int):
     _, mx = rig_model()
 
@@ -127,8 +129,10 @@ def critical_angles(friction, rate_rad_s, config: TiltConfig = TiltConfig()) -> 
     fric_B = jnp.asarray(np.asarray(friction, np.float32))
     rate_B = jnp.asarray(np.asarray(rate_rad_s, np.float32))
     if fric_B.shape != rate_B.shape or fric_B.ndim != 1:
-        raise ValueError(f"friction and rate must be (B,) alike, got {fric_B.shape} and {rate_B.shape}")
-    n_steps = int(round(config.duration_s / RIG_TIMESTEP))
+        raise ValueError(
+            f"friction and rate must be (B,) alike, got {fric_B.shape} and {rate_B.shape}"
+        )
+    n_steps = round(config.duration_s / RIG_TIMESTEP)
     n_steps -= n_steps % config.record_every
     theta_BS, speed_BS = _compiled(n_steps, config.record_every)(fric_B, rate_B)
     theta_BS, speed_BS = np.asarray(theta_BS), np.asarray(speed_BS)

@@ -100,7 +100,10 @@ def _object_xml(obj) -> str:
             f'euler="{_f(euler)}" contype="0" conaffinity="0" group="2" rgba="{_f(rgba)}"/>'
         )
     jaws = []
-    for jaw, axis, bit in (("a", "1 0 0", hand_lib.BIT_THUMB), ("b", "-1 0 0", hand_lib.BIT_FINGERS)):
+    for jaw, axis, bit in (
+        ("a", "1 0 0", hand_lib.BIT_THUMB),
+        ("b", "-1 0 0", hand_lib.BIT_FINGERS),
+    ):
         jaws.append(
             f"""
     <body name="jaw_{jaw}" pos="0 0 0">
@@ -119,7 +122,8 @@ def _object_xml(obj) -> str:
       <freejoint name="object_free"/>
       <inertial pos="{_f(com)}" mass="{mass - 2 * JAW_MASS:.9g}" diaginertia="{_f(inertia)}"/>
       <geom name="obj_base" type="box" size="{_f(base)}" contype="0"
-            conaffinity="{hand_lib.BIT_TABLE}" condim="3" friction="0.1 0.005 0.0001" group="3" rgba="0 0 1 0"/>
+            conaffinity="{hand_lib.BIT_TABLE}" condim="3" friction="0.1 0.005 0.0001" group="3"
+            rgba="0 0 1 0"/>
       {"".join(vis)}
       {"".join(jaws)}
     </body>"""
@@ -138,8 +142,8 @@ def world_xml(spec: hand_lib.HandSpec, obj=None) -> str:
     <material name="plain" rgba="1 1 1 1"/>
   </asset>
   <worldbody>
-    <geom name="table" type="plane" size="0.8 0.8 0.01" contype="{hand_lib.BIT_TABLE}" conaffinity="0"
-          friction="0.6 0.005 0.0001" group="0" rgba="0.62 0.52 0.40 1"/>
+    <geom name="table" type="plane" size="0.8 0.8 0.01" contype="{hand_lib.BIT_TABLE}"
+          conaffinity="0" friction="0.6 0.005 0.0001" group="0" rgba="0.62 0.52 0.40 1"/>
     {hand_lib.hand_body_xml(spec)}
     {_object_xml(obj)}
   </worldbody>
@@ -196,7 +200,12 @@ def _ids(m: mujoco.MjModel, kind, names) -> tuple[int, ...]:
 
 def world_index(m: mujoco.MjModel) -> WorldIndex:
     """Look up every id the lab needs by name."""
-    G, J, B, S = mujoco.mjtObj.mjOBJ_GEOM, mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_SITE
+    G, J, B, S = (
+        mujoco.mjtObj.mjOBJ_GEOM,
+        mujoco.mjtObj.mjOBJ_JOINT,
+        mujoco.mjtObj.mjOBJ_BODY,
+        mujoco.mjtObj.mjOBJ_SITE,
+    )
     pads = _ids(m, G, [f"pad_{f}" for f in hand_lib.FINGERS])
     sites = _ids(m, S, [f"pad_{f}_face" for f in hand_lib.FINGERS])
     ja = _ids(m, G, ["jaw_a_box", "jaw_a_cap"])
@@ -232,7 +241,7 @@ def world_index(m: mujoco.MjModel) -> WorldIndex:
     )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def mj_model(embodiment: str) -> mujoco.MjModel:
     """The compiled MuJoCo model of the lab for `embodiment` ("human" or "robot"); cached."""
     if embodiment not in hand_lib.EMBODIMENTS:
@@ -240,13 +249,13 @@ def mj_model(embodiment: str) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_string(world_xml(hand_lib.EMBODIMENTS[embodiment]))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def index(embodiment: str) -> WorldIndex:
     """The `WorldIndex` of `mj_model(embodiment)`; cached."""
     return world_index(mj_model(embodiment))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def mjx_model(embodiment: str) -> mjx.Model:
     """The template `mjx.Model` (unbatched) of the lab; cached."""
     return mjx.put_model(mj_model(embodiment))
@@ -318,14 +327,17 @@ def object_model_fields(embodiment: str, specs) -> dict[str, np.ndarray]:
 def _fields_of_xml(embodiment: str, xml: str) -> dict[str, np.ndarray]:
     template = mj_model(embodiment)
     m = mujoco.MjModel.from_xml_string(xml)
-    if (m.nq, m.nv, m.ngeom, m.nbody) != (template.nq, template.nv, template.ngeom, template.nbody) or not (
-        np.array_equal(m.geom_type, template.geom_type)
-    ):
+    if (m.nq, m.nv, m.ngeom, m.nbody) != (
+        template.nq,
+        template.nv,
+        template.ngeom,
+        template.nbody,
+    ) or not (np.array_equal(m.geom_type, template.geom_type)):
         raise ValueError(f"an object changed the structure of the {embodiment} lab model")
     return {name: np.array(getattr(m, name)) for name in BATCHED_FIELDS}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def pinch_table(embodiment: str) -> dict[str, np.ndarray]:
     """Pad-face kinematics against flexion angle, from MuJoCo's forward kinematics.
 
@@ -344,8 +356,12 @@ def pinch_table(embodiment: str) -> dict[str, np.ndarray]:
     for th in theta_n:
         d.qpos[:] = m.qpos0
         for f in spec.fingers[:3]:
-            d.qpos[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{f.name}_flex")]] = th
-            d.qpos[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{f.name}_dist")]] = f.coupling * th
+            d.qpos[
+                m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{f.name}_flex")]
+            ] = th
+            d.qpos[
+                m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{f.name}_dist")]
+            ] = f.coupling * th
         mujoco.mj_kinematics(m, d)
         face_x.append([d.site_xpos[s][0] for s in ix.pad_sites])
         centre_z.append([d.geom_xpos[g][2] for g in ix.pad_geoms])

@@ -255,7 +255,7 @@ def load_bert_params(transformer_dir: str | pathlib.Path, config: BertConfig) ->
         keys = list(f.keys())
         prefix = _strip_prefix(keys)
         for full_key in keys:
-            key = full_key[len(prefix) :] if full_key.startswith(prefix) else full_key
+            key = full_key.removeprefix(prefix)
             if _IGNORED.match(key):
                 continue
             mapped = _flax_path(key)

@@ -1,0 +1,202 @@
+"""Per-tick deployment latency: the streaming predictor and the policy network, batch 1.
+
+The paper runs both networks as ONNX on a Jetson Orin: 9 ms per predictor inference and 10 ms
+per policy inference. Measured here, per preset (random initialisations: latency does not depend
+on the weights), each as the median and p99 of >= 200 ticks after a warm-up that compiles:
+
+- stream: one `predictor_stream.update` in contact (the new flow pair on the host, the window,
+  the model, the vote), jitted, the JAX model ("jax") or onnxruntime ("onnx");
+- model: the predictor alone on one window (jit(make_predict) / an onnxruntime session);
+- flow: the host Farneback of one new pair (wrist image and three pads), the stream's host path;
+- policy: `policy.objective.predict` on one frame (jit) / its onnxruntime session.
+
+Each tick waits for its result (`block_until_ready`), as a control loop must. onnxruntime runs
+with --ort-threads intra-op threads (default: all cores). Runs unchanged on CPU and GPU (JAX on the
+default device; onnxruntime on the CPU).
+
+  python benchmarks/latency.py [--presets tiny,cpu] [--policy-presets tiny,cpu,paper]
+      [--ticks 200] [--warmup 10] [--no-onnx] [--out latency.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vitacphys_jax.batch_spec import random_batch, required_input_keys
+from vitacphys_jax.config import model_preset
+from vitacphys_jax.deploy import predictor_stream as ps
+from vitacphys_jax.flow import DEFAULT_FLOW, rgb_pair_flow, tactile_pair_flow, to_gray
+from vitacphys_jax.inference import make_predict
+from vitacphys_jax.normalization import StiffnessNormalizer
+from vitacphys_jax.predictor import ViTacPhys
+
+EDGES = tuple(float(x) for x in np.geomspace(0.2, 5.0, 9))
+TEXT_DIMS = {"tiny": 12, "cpu": 384, "paper": 768}
+
+
+def stats(seconds) -> dict:
+    ms = 1e3 * np.asarray(seconds)
+    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)),
+            "ticks": int(ms.size)}
+
+
+def timed(fn, ticks: int, warmup: int) -> dict:
+    for _ in range(warmup):
+        jax.block_until_ready(fn())
+    times = []
+    for _ in range(ticks):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return stats(times)
+
+
+def moving_episode(n: int, seed: int = 0):
+    """n frames of a drifting texture and tactile pads in contact from frame 0."""
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 256, (90, 160 + n, 3), dtype=np.uint8)
+    rgb = np.stack([base[:, t : t + 160] for t in range(n)])
+    tactile = rng.integers(40, 120, (n, 180, 40), dtype=np.uint8)
+    tactile[0] = 0  # the onset fires at frame 1
+    return rgb, tactile
+
+
+def predictor_rows(preset: str, ticks: int, warmup: int, onnx: bool, ort_threads) -> list[dict]:
+    cfg = model_preset(preset, text_dim=TEXT_DIMS[preset])
+    batch = random_batch(0, cfg, 1)
+    inputs = {k: batch[k] for k in ("rgb", "tactile", "rgb_flow", "tactile_flow", "text",
+                                     "text_mask")}
+    v = jax.jit(lambda k: ViTacPhys(cfg).init(k, inputs, train=False))(jax.random.key(0))
+    variables = {"params": v["params"], "batch_stats": v["batch_stats"],
+                 "normalizer": StiffnessNormalizer(jnp.float32(0.0), jnp.float32(1.0))}
+    predict = make_predict(cfg)
+    rows = []
+    jitted = jax.jit(predict)
+    rows.append({"what": "model", "preset": preset, "backend": "jax",
+                 **timed(lambda: jitted(variables, inputs), ticks, warmup)})
+
+    n = ticks + warmup + 2
+    rgb, tactile = moving_episode(n)
+    config = ps.StreamConfig(stiffness_edges=EDGES)
+    text, mask = ps.no_text(cfg.text_dim)
+
+    def stream_row(backend, predict_fn):
+        step = ps.make_step(predict_fn, config)
+        state = ps.init(text, mask, config)
+        frame_no = iter(range(n))
+
+        def tick():
+            nonlocal state
+            t = next(frame_no)
+            state, out = step(variables, state, ps.Frame(rgb[t], tactile[t], np.float32(t / 30)))
+            return out
+
+        tick()  # before contact
+        row = timed(tick, ticks, warmup)
+        return {"what": "stream", "preset": preset, "backend": backend, **row}
+
+    rows.append(stream_row("jax", predict))
+    if onnx:
+        from vitacphys_jax.deploy import onnx_export as ox
+
+        start = time.perf_counter()
+        model = ox.export_predictor(predict, variables, cfg)
+        export_s = time.perf_counter() - start
+        sess = ox.session(model, ort_threads)
+        feed = {k: np.asarray(inputs[k]) for k in required_input_keys(cfg)}
+        rows.append({"what": "model", "preset": preset, "backend": "onnx",
+                     "export_s": export_s, **timed(lambda: ox.run_session(sess, feed), ticks,
+                                                   warmup)})
+        rows.append(stream_row("onnx", ox.onnx_predict(model, ort_threads)))
+    return rows
+
+
+def flow_row(ticks: int, warmup: int) -> dict:
+    rgb, tactile = moving_episode(3)
+
+    def pair():
+        return (
+            rgb_pair_flow(to_gray(rgb[0]), to_gray(rgb[2]), DEFAULT_FLOW),
+            tactile_pair_flow(tactile[0], tactile[2], DEFAULT_FLOW),
+        )
+
+    return {"what": "flow (host, one pair)", "preset": "-", "backend": "opencv",
+            **timed(pair, ticks, warmup)}
+
+
+def policy_rows(preset: str, ticks: int, warmup: int, onnx: bool, ort_threads) -> list[dict]:
+    from vitacphys_jax.deploy import onnx_export as ox
+    from vitacphys_jax.policy import objective
+    from vitacphys_jax.policy.config import policy_preset, policy_train_preset
+
+    cfg = policy_preset(preset)
+    example = ox.policy_example_batch(cfg, 1)
+    batch = {k: jnp.asarray(x) for k, x in example.items()}
+    state = jax.jit(
+        lambda k: objective.create_state(k, cfg, policy_train_preset("tiny"), batch)
+    )(jax.random.key(0))
+    jitted = jax.jit(lambda p, s, b: objective.predict(p, s, b, cfg))
+    rows = [{"what": "policy", "preset": preset, "backend": "jax",
+             **timed(lambda: jitted(state.params, state.batch_stats, batch), ticks, warmup)}]
+    if onnx:
+        start = time.perf_counter()
+        model = ox.export_policy(state.params, state.batch_stats, cfg, example)
+        export_s = time.perf_counter() - start
+        sess = ox.session(model, ort_threads)
+        rows.append({"what": "policy", "preset": preset, "backend": "onnx", "export_s": export_s,
+                     **timed(lambda: ox.run_session(sess, example), ticks, warmup)})
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--presets", default="tiny,cpu", help="predictor presets")
+    parser.add_argument("--policy-presets", default="tiny,cpu,paper")
+    parser.add_argument("--ticks", type=int, default=200)
+    parser.add_argument("--warmup", type=int, default=10)
+    parser.add_argument("--no-onnx", action="store_true")
+    parser.add_argument("--ort-threads", type=int, default=None)
+    parser.add_argument("--out", default="latency.json")
+    args = parser.parse_args(argv)
+    if args.ticks < 200:
+        print(f"note: {args.ticks} ticks (< 200): p99 rests on few samples")
+    onnx = not args.no_onnx
+    device = jax.devices()[0]
+    rows = [flow_row(args.ticks, args.warmup)]
+    for preset in filter(None, args.presets.split(",")):
+        rows += predictor_rows(preset, args.ticks, args.warmup, onnx, args.ort_threads)
+        print(f"predictor {preset} done", flush=True)
+    for preset in filter(None, args.policy_presets.split(",")):
+        rows += policy_rows(preset, args.ticks, args.warmup, onnx, args.ort_threads)
+        print(f"policy {preset} done", flush=True)
+    record = {
+        "date": datetime.date.today().isoformat(),
+        "device": f"{device.platform}: {device.device_kind}",
+        "cpu_count": os.cpu_count(),
+        "machine": platform.processor() or platform.machine(),
+        "jax": jax.__version__,
+        "ort_threads": args.ort_threads,
+        "rows": rows,
+    }
+    print(f"\ndevice {record['device']}, {record['cpu_count']} CPU cores, JAX {jax.__version__}")
+    print(f"{'what':<22} {'preset':<7} {'backend':<8} {'median ms':>10} {'p99 ms':>9}")
+    for r in rows:
+        print(f"{r['what']:<22} {r['preset']:<7} {r['backend']:<8} {r['median_ms']:>10.2f} "
+              f"{r['p99_ms']:>9.2f}")
+    with open(args.out, "w") as f:
+        json.dump(record, f, indent=1)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

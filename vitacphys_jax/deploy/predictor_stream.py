@@ -1,0 +1,504 @@
+"""The streaming predictor of deployment: one 30 Hz frame in, the voted physical properties out.
+
+The paper runs ViTacPhys online on the rig: a pre-contact text prior computed once, then, from
+detected contact on, a prediction at every frame from the padded 30-frame queue (15 frames
+sampled at stride 2, 14 flow fields), with cumulative temporal voting; the voted classes feed
+the grasping policy's property token. Here that loop is a pure step,
+
+    state = init(text_LD, text_mask_L, config)
+    state, outputs = update(variables, state, frame, predict=predict, config=config)
+
+jittable (`make_step`) and vmappable over trials (state and frame with a leading axis,
+variables shared): the same step drives a real rig, the replay of a recorded episode
+(experiments/replay.py) and batched closed-loop rollouts.
+
+Per frame (`Frame`: wrist RGB `(90, 160, 3)` uint8, the stacked tactile maps `(180, 40)` uint8,
+a timestamp in float32 seconds):
+
+1. contact: `vitacphys_jax.contact.update`, the detector the dataset generator applies offline;
+   its onset frame is the contact index c.
+2. queue: the frame enters a 30-slot ring (frame i at slot i % 30). The window ending at frame
+   t >= c is exactly `vitacphys_jax.windows`' offline one: sampled frames s_j = max(t - 28 + 2j,
+   c), j = 0..14, and flow_j joining s_j and s_{j+1}: pair (a, a+2) for a = t - 28 + 2j >= c,
+   (c, c+1) for a = c - 1, zero flow below. Every index is in [t - 28, t], so 30 slots suffice.
+3. flow: only the newest pair is computed, (t-2, t) once t >= c + 2, (c, c+1) at t = c + 1; pair
+   (e-2, e) stays in a 28-slot ring at slot e % 28 (a window reads pair ends t-26..t), (c, c+1)
+   in its own slot. The flow is OpenCV's Farneback on the host (`vitacphys_jax.flow`, the same
+   function and parameters as the training data's flow cache), called through
+   `jax.pure_callback` with `vmap_method="broadcast_all"`: under vmap the host gets the whole
+   batch of trials in one call and computes only the rows that need a pair this frame.
+   Why not a JAX Farneback: the model was trained on OpenCV's flow, and a reimplementation
+   (polynomial expansion, pyramid, iterative Gaussian-weighted solve) would have to match it to
+   the float16 bit to keep the inputs in distribution; one pair costs a few milliseconds on one
+   CPU core (BENCHMARKS.md, "Deployment latency"), well inside a 33 ms tick.
+4. prediction from contact on (skipped, under jit without vmap, before contact): `predict(
+   variables, window)` with a window batch of one (`vitacphys_jax.inference.make_predict`, or an
+   onnxruntime session: `vitacphys_jax.deploy.onnx_export.onnx_predict`).
+5. voting over the frames since contact (cumulative, never reset within an episode):
+   - mass and friction class: the majority of the per-frame classes; a tie goes to the tied class
+     of the highest mean probability (then to the lower class);
+   - stiffness N/mm: the geometric mean of the per-frame predictions (the mean of their logs:
+     the model regresses log-stiffness, and the mean needs O(1) state over an unbounded stream,
+     which a median does not);
+   - stiffness bin (0..9, `StreamConfig.stiffness_edges`, the dataset ontology's quantile edges):
+     the majority of the per-frame bins; a tie goes to the bin of the voted stiffness if it is
+     among the tied, else to the lower bin;
+   - probabilities: the mean of the per-frame probabilities.
+   `outputs.props` is the policy's property token `[c, mass, stiffness bin, friction]`
+   (`vitacphys_jax.policy.property_token.indices`: UNKNOWN before contact).
+
+The text prior is an input of `init`: features `(257, D)` float16 and mask `(257,)` bool of the
+pre-contact description, computed once before contact with the same machinery as the training
+data (a describer on the five pre-contact frames, `data_pipeline.describers.make_describer`,
+then `vitacphys_jax.text.encode_texts` with the run's encoder); see docs/deployment.md.
+
+Bad input is refused on the host before the pure step runs: `check_frame(state, frame)` raises a
+ValueError naming the field and what was expected (shape, dtype, NaN, a timestamp not after the
+previous one); `make_checked_step` wraps a step with it. The state is an immutable pytree, so a
+refused frame leaves it as it was.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from vitacphys_jax import contact
+from vitacphys_jax.flow import DEFAULT_FLOW, FlowConfig, rgb_pair_flow, tactile_pair_flow, to_gray
+from vitacphys_jax.ontology import N_CLASSES, N_STIFFNESS_BINS, classify
+from vitacphys_jax.policy import property_token
+from vitacphys_jax.windows import (
+    N_FLOWS,
+    N_SAMPLED,
+    QUEUE_LEN,
+    RGB_HW3,
+    STRIDE,
+    TACTILE_HW,
+    TEXT_LEN,
+)
+
+FRAME_SLOTS = QUEUE_LEN  # frame i at slot i % 30; a window reads frames t-28..t
+# Pair (e-2, e) at slot e % 28: a window reads pair ends t-26..t (27 of them).
+FLOW_SLOTS = 2 * N_FLOWS
+RGB_FLOW_SHAPE = (*RGB_HW3[:2], 2)
+TACTILE_FLOW_SHAPE = (*TACTILE_HW, 2)
+
+Predict = Callable[[Any, Mapping[str, jax.Array]], Mapping[str, jax.Array]]
+
+
+@dataclasses.dataclass(frozen=True)
+class StreamConfig:
+    """stiffness_edges: the 9 interior stiffness bin edges in N/mm (the dataset's
+    `Ontology.stiffness_edges`). contact: the onset detector. flow: the Farneback parameters
+    (the training data's, `vitacphys_jax.flow.DEFAULT_FLOW`)."""
+
+    stiffness_edges: tuple[float, ...]
+    contact: contact.ContactConfig = dataclasses.field(default_factory=contact.ContactConfig)
+    flow: FlowConfig = DEFAULT_FLOW
+
+    def __post_init__(self):
+        edges = tuple(float(e) for e in self.stiffness_edges)
+        if len(edges) != N_STIFFNESS_BINS - 1 or any(a > b for a, b in itertools.pairwise(edges)):
+            raise ValueError(
+                f"StreamConfig: stiffness_edges must be {N_STIFFNESS_BINS - 1} non-decreasing "
+                f"values in N/mm, got {self.stiffness_edges}"
+            )
+        object.__setattr__(self, "stiffness_edges", edges)
+
+    @classmethod
+    def from_ontology(cls, ontology, **fields) -> StreamConfig:
+        """The config of a dataset's `vitacphys_jax.ontology.Ontology`."""
+        return cls(stiffness_edges=tuple(ontology.stiffness_edges), **fields)
+
+
+class Frame(NamedTuple):
+    """One 30 Hz frame: rgb `(90, 160, 3)` uint8, tactile `(180, 40)` uint8 (thumb, index,
+    middle stacked on H), timestamp `()` float32 seconds (increasing; relative to the episode's
+    start, so that float32 keeps millisecond resolution). Leading axes for vmapped trials."""
+
+    rgb: Any
+    tactile: Any
+    timestamp: Any
+
+
+@struct.dataclass
+class StreamState:
+    """Everything the step carries. Frame and flow rings as in the module docstring.
+
+    onset: the contact detector's state (onset.t = frames seen, onset.onset = c or -1).
+    rgb_ring `(30, 90, 160, 3)` uint8, tactile_ring `(30, 180, 40)` uint8;
+    rgb_flow_ring `(28, 90, 160, 2)`, tactile_flow_ring `(28, 180, 40, 2)` float16 (pair (e-2, e)
+    at slot e % 28); rgb_flow_first `(90, 160, 2)`, tactile_flow_first `(180, 40, 2)` float16
+    (pair (c, c+1)); text `(257, D)` float16, text_mask `(257,)` bool;
+    mass_votes, friction_votes `(3,)`, bin_votes `(10,)` int32; mass_prob_sum,
+    friction_prob_sum `(3,)` float32; log_stiffness_sum `()` float32; n_votes `()` int32;
+    last_timestamp `()` float32 (-inf before the first frame).
+    """
+
+    onset: contact.OnsetState
+    rgb_ring: jax.Array
+    tactile_ring: jax.Array
+    rgb_flow_ring: jax.Array
+    tactile_flow_ring: jax.Array
+    rgb_flow_first: jax.Array
+    tactile_flow_first: jax.Array
+    text: jax.Array
+    text_mask: jax.Array
+    mass_votes: jax.Array
+    friction_votes: jax.Array
+    bin_votes: jax.Array
+    mass_prob_sum: jax.Array
+    friction_prob_sum: jax.Array
+    log_stiffness_sum: jax.Array
+    n_votes: jax.Array
+    last_timestamp: jax.Array
+
+
+class StreamOutputs(NamedTuple):
+    """What a step returns (leading axes as the state's).
+
+    frame_index, contact_index (-1 before contact), n_votes `()` int32; in_contact, valid `()`
+    bool (valid: a prediction was made this frame, i.e. in contact); timestamp `()` float32.
+    This frame's prediction (zeros before contact): mass_class, friction_class, stiffness_bin
+    `()` int32, stiffness `()` float32 N/mm, mass_probs, friction_probs `(3,)` float32.
+    Voted over the frames since contact: voted_mass_class, voted_friction_class,
+    voted_stiffness_bin `()` int32, voted_stiffness `()` float32 N/mm (NaN before contact),
+    voted_mass_probs, voted_friction_probs `(3,)` float32 (means of the per-frame ones).
+    props `(4,)` int32: the policy's property token [contact, mass, stiffness bin, friction].
+    """
+
+    frame_index: jax.Array
+    contact_index: jax.Array
+    n_votes: jax.Array
+    in_contact: jax.Array
+    valid: jax.Array
+    timestamp: jax.Array
+    mass_class: jax.Array
+    friction_class: jax.Array
+    stiffness_bin: jax.Array
+    stiffness: jax.Array
+    mass_probs: jax.Array
+    friction_probs: jax.Array
+    voted_mass_class: jax.Array
+    voted_friction_class: jax.Array
+    voted_stiffness_bin: jax.Array
+    voted_stiffness: jax.Array
+    voted_mass_probs: jax.Array
+    voted_friction_probs: jax.Array
+    props: jax.Array
+
+
+# ------------------------------------------------------------------------------------ state
+
+
+def init(text_LD, text_mask_L, config: StreamConfig) -> StreamState:
+    """The state before an episode's first frame.
+
+    text_LD `(257, D)` float16 and text_mask_L `(257,)` bool: the episode's pre-contact text
+    features (see the module docstring); for a model without text, zeros and a mask of False.
+    """
+    text_LD = jnp.asarray(text_LD, jnp.float16)
+    text_mask_L = jnp.asarray(text_mask_L, bool)
+    if text_LD.ndim != 2 or text_LD.shape[0] != TEXT_LEN or text_mask_L.shape != (TEXT_LEN,):
+        raise ValueError(
+            f"text must be ({TEXT_LEN}, D) and text_mask ({TEXT_LEN},), got "
+            f"{tuple(text_LD.shape)} and {tuple(text_mask_L.shape)}"
+        )
+    return StreamState(
+        onset=contact.init(config.contact),
+        rgb_ring=jnp.zeros((FRAME_SLOTS, *RGB_HW3), jnp.uint8),
+        tactile_ring=jnp.zeros((FRAME_SLOTS, *TACTILE_HW), jnp.uint8),
+        rgb_flow_ring=jnp.zeros((FLOW_SLOTS, *RGB_FLOW_SHAPE), jnp.float16),
+        tactile_flow_ring=jnp.zeros((FLOW_SLOTS, *TACTILE_FLOW_SHAPE), jnp.float16),
+        rgb_flow_first=jnp.zeros(RGB_FLOW_SHAPE, jnp.float16),
+        tactile_flow_first=jnp.zeros(TACTILE_FLOW_SHAPE, jnp.float16),
+        text=text_LD,
+        text_mask=text_mask_L,
+        mass_votes=jnp.zeros((N_CLASSES,), jnp.int32),
+        friction_votes=jnp.zeros((N_CLASSES,), jnp.int32),
+        bin_votes=jnp.zeros((N_STIFFNESS_BINS,), jnp.int32),
+        mass_prob_sum=jnp.zeros((N_CLASSES,), jnp.float32),
+        friction_prob_sum=jnp.zeros((N_CLASSES,), jnp.float32),
+        log_stiffness_sum=jnp.zeros((), jnp.float32),
+        n_votes=jnp.zeros((), jnp.int32),
+        last_timestamp=jnp.full((), -jnp.inf, jnp.float32),
+    )
+
+
+# ------------------------------------------------------------------------------ host flow
+
+
+def _host_pair_flow(prev_rgb, next_rgb, prev_tactile, next_tactile, needed, *, config):
+    """NumPy side of `pair_flow`: rows where `needed` get Farneback, the others zeros."""
+    needed = np.asarray(needed, bool)
+    lead = needed.shape
+    rgb_flow = np.zeros((*lead, *RGB_FLOW_SHAPE), np.float16)
+    tactile_flow = np.zeros((*lead, *TACTILE_FLOW_SHAPE), np.float16)
+    prev_rgb = np.asarray(prev_rgb).reshape(-1, *RGB_HW3)
+    next_rgb = np.asarray(next_rgb).reshape(-1, *RGB_HW3)
+    prev_tactile = np.asarray(prev_tactile).reshape(-1, *TACTILE_HW)
+    next_tactile = np.asarray(next_tactile).reshape(-1, *TACTILE_HW)
+    rgb_rows = rgb_flow.reshape(-1, *RGB_FLOW_SHAPE)
+    tactile_rows = tactile_flow.reshape(-1, *TACTILE_FLOW_SHAPE)
+    for i in np.flatnonzero(needed.reshape(-1)):
+        rgb_rows[i] = rgb_pair_flow(to_gray(prev_rgb[i]), to_gray(next_rgb[i]), config)
+        tactile_rows[i] = tactile_pair_flow(prev_tactile[i], next_tactile[i], config)
+    return rgb_flow, tactile_flow
+
+
+def pair_flow(
+    prev_rgb, next_rgb, prev_tactile, next_tactile, needed, config: FlowConfig, *, host=None
+):
+    """Farneback flow of one frame pair per trial, on the host (jittable, vmappable).
+
+    prev_rgb, next_rgb `(..., 90, 160, 3)` uint8; prev_tactile, next_tactile `(..., 180, 40)`
+    uint8; needed `(...)` bool (rows without a pair this frame get zeros, uncomputed).
+    Returns rgb_flow `(..., 90, 160, 2)` and tactile_flow `(..., 180, 40, 2)` float16, equal to
+    `data_pipeline.flow_cache.compute_episode_flow`'s for the same frames. host: the NumPy
+    function called with the batch (default `_host_pair_flow`; tests wrap it to count calls).
+    """
+    lead = jnp.shape(needed)
+    shapes = (
+        jax.ShapeDtypeStruct((*lead, *RGB_FLOW_SHAPE), jnp.float16),
+        jax.ShapeDtypeStruct((*lead, *TACTILE_FLOW_SHAPE), jnp.float16),
+    )
+    return jax.pure_callback(
+        functools.partial(host or _host_pair_flow, config=config),
+        shapes,
+        prev_rgb,
+        next_rgb,
+        prev_tactile,
+        next_tactile,
+        needed,
+        vmap_method="broadcast_all",
+    )
+
+
+# --------------------------------------------------------------------------- pure steps
+
+
+def advance(state: StreamState, frame: Frame, config: StreamConfig) -> StreamState:
+    """Take one frame into the queue, the contact detector and the flow rings (no prediction)."""
+    rgb = jnp.asarray(frame.rgb, jnp.uint8)
+    tactile = jnp.asarray(frame.tactile, jnp.uint8)
+    onset, in_contact = contact.update(state.onset, tactile, config.contact)
+    t, c = state.onset.t, onset.onset
+    # The newest pair ends at t: (t-2, t) once it lies after contact, (c, c+1) at t = c + 1.
+    stride_pair = in_contact & (t - STRIDE >= c)
+    first_pair = in_contact & (t == c + 1)
+    prev = jnp.where(stride_pair, t - STRIDE, c) % FRAME_SLOTS
+    rgb_flow, tactile_flow = pair_flow(
+        state.rgb_ring[prev],
+        rgb,
+        state.tactile_ring[prev],
+        tactile,
+        stride_pair | first_pair,
+        config.flow,
+    )
+    slot = t % FLOW_SLOTS
+    return state.replace(
+        onset=onset,
+        rgb_ring=state.rgb_ring.at[t % FRAME_SLOTS].set(rgb),
+        tactile_ring=state.tactile_ring.at[t % FRAME_SLOTS].set(tactile),
+        rgb_flow_ring=state.rgb_flow_ring.at[slot].set(
+            jnp.where(stride_pair, rgb_flow, state.rgb_flow_ring[slot])
+        ),
+        tactile_flow_ring=state.tactile_flow_ring.at[slot].set(
+            jnp.where(stride_pair, tactile_flow, state.tactile_flow_ring[slot])
+        ),
+        rgb_flow_first=jnp.where(first_pair, rgb_flow, state.rgb_flow_first),
+        tactile_flow_first=jnp.where(first_pair, tactile_flow, state.tactile_flow_first),
+        last_timestamp=jnp.asarray(frame.timestamp, jnp.float32),
+    )
+
+
+def window(state: StreamState) -> dict[str, jax.Array]:
+    """The window ending at the newest frame, as a batch of one (docs/architecture.md's keys
+    rgb, tactile, rgb_flow, tactile_flow, text, text_mask). Meaningful once in contact (before,
+    it is built as if contact were at the newest frame)."""
+    t = state.onset.t - 1
+    c = jnp.where(state.onset.onset >= 0, state.onset.onset, t)
+    j = jnp.arange(N_SAMPLED, dtype=jnp.int32)
+    frames_J = jnp.maximum(t - (QUEUE_LEN - STRIDE) + STRIDE * j, c) % FRAME_SLOTS
+    a_K = t - (QUEUE_LEN - STRIDE) + STRIDE * j[:N_FLOWS]
+
+    def flows(ring, first):
+        stride_K = ring[(a_K + STRIDE) % FLOW_SLOTS]
+        pick = (a_K >= c)[:, None, None, None]
+        at_first = (a_K == c - 1)[:, None, None, None]
+        first_1 = first[None]
+        return jnp.where(pick, stride_K, jnp.where(at_first, first_1, jnp.zeros_like(first_1)))
+
+    return {
+        "rgb": state.rgb_ring[frames_J][None],
+        "tactile": state.tactile_ring[frames_J][None, ..., None],
+        "rgb_flow": flows(state.rgb_flow_ring, state.rgb_flow_first)[None],
+        "tactile_flow": flows(state.tactile_flow_ring, state.tactile_flow_first)[None],
+        "text": state.text[None],
+        "text_mask": state.text_mask[None],
+    }
+
+
+def _vote(votes, mean_probs):
+    """Majority class; ties to the highest mean probability, then to the lower index. Mean
+    probabilities lie in [0, 1], so half of them never outweighs one vote."""
+    return jnp.argmax(votes.astype(jnp.float32) + 0.5 * mean_probs).astype(jnp.int32)
+
+
+def update(
+    variables: Any,
+    state: StreamState,
+    frame: Frame,
+    *,
+    predict: Predict,
+    config: StreamConfig,
+) -> tuple[StreamState, StreamOutputs]:
+    """One frame: `advance`, then from contact on a prediction of `window(state)` and the vote.
+
+    predict: `predict(variables, batch) -> {"mass_class", "friction_class" (1,) int32,
+    "mass_probs", "friction_probs" (1, 3), "stiffness" (1,) N/mm, ...}`
+    (`vitacphys_jax.inference.make_predict` or `onnx_export.onnx_predict`).
+    """
+    state = advance(state, frame, config)
+    in_contact = state.onset.onset >= 0
+    batch = window(state)
+    keys = ("mass_class", "friction_class", "mass_probs", "friction_probs", "stiffness")
+
+    def run():
+        out = predict(variables, batch)
+        dtypes = {k: jnp.int32 if k.endswith("_class") else jnp.float32 for k in keys}
+        return {k: jnp.asarray(out[k])[0].astype(dtypes[k]) for k in keys}
+
+    shapes = jax.eval_shape(run)
+    pred = jax.lax.cond(
+        in_contact, run, lambda: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+    )
+    edges = jnp.asarray(config.stiffness_edges, jnp.float32)
+    stiffness_bin = classify(pred["stiffness"], edges)
+    vote = in_contact.astype(jnp.int32)
+    log_stiffness = jnp.where(in_contact, jnp.log(jnp.maximum(pred["stiffness"], 1e-30)), 0.0)
+    state = state.replace(
+        mass_votes=state.mass_votes
+        + vote * jax.nn.one_hot(pred["mass_class"], N_CLASSES, dtype=jnp.int32),
+        friction_votes=state.friction_votes
+        + vote * jax.nn.one_hot(pred["friction_class"], N_CLASSES, dtype=jnp.int32),
+        bin_votes=state.bin_votes
+        + vote * jax.nn.one_hot(stiffness_bin, N_STIFFNESS_BINS, dtype=jnp.int32),
+        mass_prob_sum=state.mass_prob_sum + vote * pred["mass_probs"],
+        friction_prob_sum=state.friction_prob_sum + vote * pred["friction_probs"],
+        log_stiffness_sum=state.log_stiffness_sum + log_stiffness,
+        n_votes=state.n_votes + vote,
+    )
+    n = jnp.maximum(state.n_votes, 1).astype(jnp.float32)
+    voted_mass_probs = state.mass_prob_sum / n
+    voted_friction_probs = state.friction_prob_sum / n
+    voted_stiffness = jnp.where(state.n_votes > 0, jnp.exp(state.log_stiffness_sum / n), jnp.nan)
+    median_bin = jax.nn.one_hot(classify(voted_stiffness, edges), N_STIFFNESS_BINS)
+    voted_bin = jnp.argmax(state.bin_votes.astype(jnp.float32) + 0.5 * median_bin)
+    voted_mass = _vote(state.mass_votes, voted_mass_probs)
+    voted_friction = _vote(state.friction_votes, voted_friction_probs)
+    outputs = StreamOutputs(
+        frame_index=state.onset.t - 1,
+        contact_index=state.onset.onset,
+        n_votes=state.n_votes,
+        in_contact=in_contact,
+        valid=in_contact,
+        timestamp=state.last_timestamp,
+        mass_class=pred["mass_class"],
+        friction_class=pred["friction_class"],
+        stiffness_bin=stiffness_bin,
+        stiffness=pred["stiffness"],
+        mass_probs=pred["mass_probs"],
+        friction_probs=pred["friction_probs"],
+        voted_mass_class=voted_mass,
+        voted_friction_class=voted_friction,
+        voted_stiffness_bin=voted_bin.astype(jnp.int32),
+        voted_stiffness=voted_stiffness,
+        voted_mass_probs=voted_mass_probs,
+        voted_friction_probs=voted_friction_probs,
+        props=property_token.indices(in_contact, voted_mass, voted_bin, voted_friction),
+    )
+    return state, outputs
+
+
+def make_step(predict: Predict, config: StreamConfig, *, jit: bool = True, vmapped: bool = False):
+    """`step(variables, state, frame) -> (state, outputs)`: `update` with predict and config
+    bound, jitted (state donated: its rings are updated in place). With vmapped, state and frame
+    carry a leading trial axis and the variables are shared."""
+    step = functools.partial(update, predict=predict, config=config)
+    if vmapped:
+        step = jax.vmap(step, in_axes=(None, 0, 0))
+    return jax.jit(step, donate_argnums=(1,)) if jit else step
+
+
+# ------------------------------------------------------------------------- host-side checks
+
+
+def _batch_shape(state: StreamState) -> tuple[int, ...]:
+    return tuple(np.shape(state.onset.t))
+
+
+def check_frame(state: StreamState, frame: Frame) -> Frame:
+    """Refuse a bad frame before the pure step sees it (host-side; raises ValueError naming the
+    field and what was expected). Returns the frame as NumPy arrays of the step's dtypes.
+
+    Checked: rgb `(*B, 90, 160, 3)` uint8 and tactile `(*B, 180, 40)` uint8 (B: the state's
+    trial axes), no NaN in either (a float array is refused), a finite timestamp `B`-shaped,
+    strictly after the previous frame's (compared in float32, the state's precision).
+    """
+    lead = _batch_shape(state)
+    checked = {}
+    for name, shape in (("rgb", RGB_HW3), ("tactile", TACTILE_HW)):
+        value = np.asarray(getattr(frame, name))
+        want = (*lead, *shape)
+        if value.shape != want:
+            raise ValueError(f"frame.{name}: shape {value.shape}, expected {want} uint8")
+        if value.dtype.kind == "f" and np.isnan(value).any():
+            raise ValueError(f"frame.{name}: contains NaN; expected {want} uint8 readings")
+        if value.dtype != np.uint8:
+            raise ValueError(f"frame.{name}: dtype {value.dtype}, expected uint8 of shape {want}")
+        checked[name] = value
+    timestamp = np.asarray(frame.timestamp, np.float64)
+    if timestamp.shape != lead:
+        raise ValueError(f"frame.timestamp: shape {timestamp.shape}, expected {lead} (seconds)")
+    if not np.all(np.isfinite(timestamp)):
+        raise ValueError(f"frame.timestamp: {timestamp}, expected finite seconds")
+    timestamp32 = timestamp.astype(np.float32)
+    last = np.asarray(state.last_timestamp, np.float32)
+    behind = timestamp32 <= last
+    if np.any(behind):
+        i = np.unravel_index(int(np.argmax(behind)), behind.shape) if behind.ndim else ()
+        raise ValueError(
+            f"frame.timestamp: {float(timestamp32[i])} s is not after the previous frame's "
+            f"{float(last[i])} s; expected increasing timestamps"
+        )
+    return Frame(rgb=checked["rgb"], tactile=checked["tactile"], timestamp=timestamp32)
+
+
+def make_checked_step(step):
+    """`step` behind `check_frame`: a refused frame raises before anything runs."""
+
+    def checked_step(variables, state, frame):
+        return step(variables, state, check_frame(state, frame))
+
+    return checked_step
+
+
+def no_text(text_dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """Zero text features `(257, D)` float16 and an all-False mask: for a model without the
+    text prior, or a rig without a describer (the model then sees no description)."""
+    return np.zeros((TEXT_LEN, text_dim), np.float16), np.zeros((TEXT_LEN,), bool)
+
+
+def outputs_to_host(outputs: StreamOutputs) -> dict[str, Any]:
+    """Outputs as Python scalars and lists (for printing and JSON)."""
+    host = jax.device_get(outputs)
+    return {k: np.asarray(v).tolist() for k, v in host._asdict().items()}
