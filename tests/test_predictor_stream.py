@@ -97,7 +97,15 @@ def test_vmapped_pair_flow_gives_the_host_the_batch_and_skips_rows():
         return ps.pair_flow(a, b, x, y, n, CONFIG.flow, host=counting)
 
     needed = np.array([True, False, True])
-    rf, tf = jax.jit(jax.vmap(one_pair))(rgb[:3], rgb[2:5], tactile[:3], tactile[2:5], needed)
+    # Compiled afresh: the suite's persistent compilation cache (shared by its workers) may hold
+    # the same program with another process's callback, whose registry slot here is not
+    # `counting` (the flows would still be right, the count not).
+    cached = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:
+        rf, tf = jax.jit(jax.vmap(one_pair))(rgb[:3], rgb[2:5], tactile[:3], tactile[2:5], needed)
+    finally:
+        jax.config.update("jax_enable_compilation_cache", cached)
     assert calls == [(3,)]
     _, want_r, want_t = compute_episode_flow(rgb, tactile, 0)  # pairs (0,2), (1,3), (2,4), (0,1)
     np.testing.assert_array_equal(np.asarray(rf)[[0, 2]], want_r[[0, 2]])
