@@ -63,6 +63,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="RUN_DIR",
         help="a predictor run: also evaluate ours with its predictions in the loop",
     )
+    p.add_argument(
+        "--reversed-control",
+        action="store_true",
+        help="also evaluate ours told reversed properties (does the policy read its token?)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress lines")
     return p
 
@@ -88,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         resume=args.resume,
         progress=not args.no_progress,
         predictor=args.predictor,
+        reversed_control=args.reversed_control,
     )
     t0 = time.time()
     results = run(options)

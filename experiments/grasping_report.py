@@ -43,7 +43,12 @@ PAPER_TABLE6 = {
     },
 }
 NAMES = {"phys": "Ours", "act": "ACT", "vitacformer": "ViTacFormer-style", "teleop": "Teleop"}
-CONDITIONS = {"gt": "GT properties", "none": "-", "pred": "predicted properties"}
+CONDITIONS = {
+    "gt": "GT properties",
+    "none": "-",
+    "pred": "predicted properties",
+    "reversed": "reversed properties (control)",
+}
 SPLITS = ("ID", "OOD")
 CLEAN = 0
 
@@ -189,7 +194,8 @@ def build(config, episodes, trials, train_records, object_ids) -> dict:
                 )
 
     trend = force_trends(episodes, trials)
-    findings = evaluate_findings(by_split, table6)
+    props = {o: episodes.objects.props[i] for i, o in enumerate(episodes.objects.object_id)}
+    findings = evaluate_findings(by_split, table6, props)
     results = {
         "config": config,
         "outcomes": outcome_rows,
@@ -248,6 +254,8 @@ def force_trends(episodes, trials) -> dict:
         mean, count = grasp_metrics.force_trend(tele_f, bins(tele_ids, which))
         row["teleop"] = {"mean_n": mean.tolist(), "count": count.tolist()}
         for (method, condition), t in trials.items():
+            if condition == "reversed":  # told other properties: not a trend of the objects'
+                continue
             sel = t["outcome"] == CLEAN
             mean, count = grasp_metrics.force_trend(
                 t["gbar_n"][sel], bins(t["object_id"][sel], which)
@@ -257,7 +265,26 @@ def force_trends(episodes, trials) -> dict:
     return out
 
 
-def evaluate_findings(by_split, table6) -> list[dict]:
+def token_control(gt: dict, rev: dict, props: dict) -> dict:
+    """Does ours' grip follow its property token? Over paired trials (same scenes, told the GT or
+    the reversed properties) whose g-bar in N is finite in both: the mean |change| of the grasp
+    force, and Pearson r (with its p-value) between the change of the told mass class (2 - 2m)
+    and the change of the force; a policy that reads the token grips harder when told heavier."""
+    import scipy.stats
+
+    ok = np.isfinite(gt["gbar_n"]) & np.isfinite(rev["gbar_n"])
+    if not np.array_equal(gt["object_id"], rev["object_id"]):
+        raise ValueError("token_control: the two conditions' trials are not paired")
+    d_force = (rev["gbar_n"] - gt["gbar_n"])[ok]
+    d_mass = np.array([2 - 2 * int(props[o][0]) for o in gt["object_id"][ok]], float)
+    out = {"n_pairs": int(ok.sum()), "mean_abs_change_n": float(np.mean(np.abs(d_force)))}
+    if ok.sum() >= 3 and np.ptp(d_mass) > 0:
+        res = scipy.stats.pearsonr(d_mass, d_force)
+        out.update(r=float(res.statistic), p=float(res.pvalue))
+    return out
+
+
+def evaluate_findings(by_split, table6, props=None) -> list[dict]:
     """The paper's grasping claims, each with its numbers and a verdict."""
     out = []
     ours, act = by_split.get(("phys", "gt")), by_split.get(("act", "none"))
@@ -295,6 +322,26 @@ def evaluate_findings(by_split, table6) -> list[dict]:
                 "verdict": ("holds" if a["abs_err"] < b["abs_err"] else "refuted")
                 if ok
                 else "no common clean object",
+            }
+        )
+    rev = by_split.get(("phys", "reversed"))
+    if rev is not None and by_split.get(("phys", "gt")) is not None and props is not None:
+        both = {
+            k: np.concatenate([by_split[("phys", "gt")][s][k] for s in SPLITS])
+            for k in ("object_id", "gbar_n")
+        }
+        told = {
+            k: np.concatenate([rev[s][k] for s in SPLITS]) for k in ("object_id", "gbar_n")
+        }
+        c = token_control(both, told, props)
+        r, p = c.get("r", float("nan")), c.get("p", float("nan"))
+        significant = np.isfinite(p) and p < 0.05
+        out.append(
+            {
+                "claim": "Ours reads its property token: told reversed properties, it grips "
+                "harder where told heavier (control, not a paper claim)",
+                "numbers": c,
+                "verdict": ("holds" if r > 0 else "refuted") if significant else "not shown",
             }
         )
     gt, pred = by_split.get(("phys", "gt")), by_split.get(("phys", "pred"))

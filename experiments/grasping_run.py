@@ -55,6 +55,9 @@ class Options:
     resume: bool
     progress: bool
     predictor: Path | None = None  # a predictor run folder: also evaluate ours with "pred"
+    # Also evaluate ours told the reversed properties (mass 2-m, bin 9-b, friction 2-f) on the
+    # same scenes: a control of whether the policy's grip follows its property token at all.
+    reversed_control: bool = False
 
 
 def _log(options: Options, text: str) -> None:
@@ -304,6 +307,8 @@ def evaluate(
         belief = np.stack([props[episodes.objects.index(object_ids[o])] for o in obj_idx])
         if condition == "none":
             belief = np.zeros_like(belief)
+        elif condition == "reversed":
+            belief = np.array([2, 9, 2], np.int32) - belief
         with_perception = {}
         if perception is not None:
             text = [perception["text"][object_ids[o]] for o in obj_idx]
@@ -460,6 +465,12 @@ def run(options: Options) -> dict:
             perception=predictor,
         )
         trials[("phys", "pred")] = {**flatten_trials(raw), "eval_s": raw["eval_s"]}
+    if options.reversed_control and "phys" in trained:
+        log("closed-loop evaluation of phys (reversed): the property-token control")
+        raw = evaluate(
+            options, "phys", "reversed", trained["phys"], episodes, specs, object_ids, hold_s, log
+        )
+        trials[("phys", "reversed")] = {**flatten_trials(raw), "eval_s": raw["eval_s"]}
     results = grasping_report.build(
         config, episodes, trials, {m: t["record"] for m, t in trained.items()}, object_ids
     )

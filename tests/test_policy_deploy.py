@@ -165,3 +165,17 @@ def test_paired_clean_difference_by_hand():
     np.testing.assert_array_equal(
         grasping_report.stiffness_third(np.arange(10)), [0] * 4 + [1] * 3 + [2] * 3
     )
+
+
+def test_token_control_pairs_trials_and_correlates_told_mass_with_force():
+    ids = np.array(["a", "b", "c", "d"])
+    props = {"a": [0, 0, 0], "b": [2, 0, 0], "c": [1, 0, 0], "d": [0, 0, 0]}
+    gt = {"object_id": ids, "gbar_n": np.array([5.0, 20.0, 10.0, np.nan])}
+    rev = {"object_id": ids, "gbar_n": np.array([9.0, 15.0, 11.0, 4.0])}
+    c = grasping_report.token_control(gt, rev, props)
+    d_force, d_mass = np.array([4.0, -5.0, 1.0]), np.array([2.0, -2.0, 0.0])  # d lacks a pair
+    assert c["n_pairs"] == 3
+    assert c["mean_abs_change_n"] == pytest.approx(np.abs(d_force).mean())
+    assert c["r"] == pytest.approx(np.corrcoef(d_mass, d_force)[0, 1])
+    with pytest.raises(ValueError, match="paired"):
+        grasping_report.token_control(gt, {**rev, "object_id": ids[::-1]}, props)
