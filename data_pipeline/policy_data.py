@@ -71,6 +71,7 @@ class PolicyEpisodes:
     gbar_n: np.ndarray  # (N,) float, NaN where the evaluator had no full interval
     objects: ObjectLabels
     ontology: Ontology
+    gbar: np.ndarray | None = None  # (N,) normalised g-bar (sum over pads of mean reading / 255)
 
     def __len__(self) -> int:
         return len(self.episode_id)
@@ -131,7 +132,9 @@ def read_policy_episodes(dataset_dir: str | os.PathLike) -> PolicyEpisodes:
     ids = list_episode_ids(dataset_dir)
     if not ids:
         raise DatasetError([Problem(str(dataset_dir), "episodes", "no episode files")])
-    cols: dict[str, list] = {k: [] for k in ("object", "outcome", "length", "contact", "gbar")}
+    cols: dict[str, list] = {
+        k: [] for k in ("object", "outcome", "length", "contact", "gbar_n", "gbar")
+    }
     problems = []
     for eid in ids:
         path = episode_path(dataset_dir, eid)
@@ -157,7 +160,8 @@ def read_policy_episodes(dataset_dir: str | os.PathLike) -> PolicyEpisodes:
         cols["outcome"].append(str(attrs["outcome"]))
         cols["length"].append(len(ep["timestamps"]))
         cols["contact"].append(int(attrs["contact_index"]))
-        cols["gbar"].append(float(attrs.get("gbar_n", np.nan)))
+        cols["gbar_n"].append(float(attrs.get("gbar_n", np.nan)))
+        cols["gbar"].append(float(attrs.get("gbar", np.nan)))
     if problems:
         raise DatasetError(problems)
     return PolicyEpisodes(
@@ -167,7 +171,8 @@ def read_policy_episodes(dataset_dir: str | os.PathLike) -> PolicyEpisodes:
         outcome=tuple(cols["outcome"]),
         length=np.array(cols["length"], int),
         contact_index=np.array(cols["contact"], int),
-        gbar_n=np.array(cols["gbar"], float),
+        gbar_n=np.array(cols["gbar_n"], float),
+        gbar=np.array(cols["gbar"], float),
         objects=objects,
         ontology=ontology,
     )

@@ -63,15 +63,12 @@ def stiffness_third(bin_) -> np.ndarray:
 
 
 def _teleop_gbar(episodes) -> dict[str, float]:
-    """Per object: mean normalised g-bar of its clean demonstrations (read from the files)."""
-    from data_pipeline.dataset_format import episode_path
-    from data_pipeline.episode_file import read_episode
-
-    out: dict[str, list] = {}
-    for i in np.flatnonzero(episodes.clean):
-        attrs = read_episode(episode_path(episodes.dataset_dir, episodes.episode_id[i]), ())
-        out.setdefault(episodes.object_id[i], []).append(float(attrs["attrs"]["gbar"]))
-    return {k: float(np.mean(v)) for k, v in out.items()}
+    """Per object: mean normalised g-bar of its clean demonstrations."""
+    ids = np.asarray(episodes.object_id)
+    return {
+        obj: float(np.mean(episodes.gbar[(ids == obj) & episodes.clean]))
+        for obj in sorted(set(ids[episodes.clean]))
+    }
 
 
 def paired_clean_difference(a: dict, b: dict) -> dict:

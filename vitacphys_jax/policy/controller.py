@@ -86,7 +86,7 @@ def network_batch(
     in_contact: jax.Array,
     obs: Mapping[str, jax.Array],
     belief_3: jax.Array,
-    window_Hx36: jax.Array,
+    window_Hx36: jax.Array | None,
     config: PolicyConfig,
 ) -> dict[str, jax.Array]:
     """The network's batch of one frame (leading axis 1), as `objective.sample_batch` builds it
@@ -119,8 +119,12 @@ def step(
     """
     pc = config.policy
     onset, in_contact = contact.update(state.onset, obs["tactile"], config.contact)
-    features = tactile_summary.frame_features(obs["tactile"])
-    tactile, window = tactile_summary.history_update(state.tactile, features)
+    # Only the ViTacFormer-style method reads the tactile window; the others keep the history
+    # untouched so that the state keeps one structure without paying for it every frame.
+    tactile, window = state.tactile, None
+    if pc.uses_tactile:
+        features = tactile_summary.frame_features(obs["tactile"])
+        tactile, window = tactile_summary.history_update(state.tactile, features)
     batch = network_batch(variables["normaliser"], in_contact, obs, belief_3, window, pc)
     chunk_kA = objective.predict(variables["params"], variables["batch_stats"], batch, pc)[0]
     chunk_kA = objective.denormalise_action(variables["normaliser"], chunk_kA)
