@@ -21,6 +21,22 @@ the file from those copies: with DIR in git, RESULTS.md can be regenerated on an
 record's rows can be taken by `--reuse` or `experiments.combine_runs --reuse` like a run's. A run
 folder that is not on this machine but whose record is in DIR is read from DIR.
 
+`--notes FILE` appends markdown prose after the findings. Its numbers are placeholders filled from
+the run records, never typed:
+
+- `{{RUN:ROW:METRIC}}`: the mean of METRIC (a table column, e.g. `mass_acc`, `stiffness_mape`)
+  in the row keyed ROW of the results.json of the run folder named RUN (one given on the command
+  line), formatted as the tables print it (accuracies 3 decimals, MAPE 2);
+- `{{RUN:ROW:METRIC:std}}`: that row's seed std; `{{RUN:ROW:METRIC:seed=S}}`: seed S's value;
+  `{{RUN:ROW:METRIC:paper}}`: the paper's value for that row (as the tables print it);
+- `{{file:PATH:KEY.KEY...}}`, optionally `{{file:PATH:KEY.KEY...:FMT}}`: the value at that key
+  path (list items by index) of the JSON file PATH under results/ (relative to the repository),
+  e.g. a row's per-epoch history in a metrics_seed*.json or a wall time; FMT is a Python format
+  spec (`.0f`), else integers as they are and other numbers with 3 decimals.
+
+A placeholder naming a run, row, metric, seed, file or key that is not there stops the build
+with an error that names it.
+
 `--readme README.md` rewrites the headline block of the README (between HEADLINE_BEGIN and
 HEADLINE_END) with the held-out-object row of Table II at its largest scale and the main job's
 (`make heldout`: heldout.py, `cpu` preset, the embedded dataset) beside the paper's.
@@ -29,6 +45,7 @@ HEADLINE_END) with the held-out-object row of Table II at its largest scale and 
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import shlex
 import sys
@@ -463,6 +480,110 @@ def read_runs(run_dirs: list[Path]) -> tuple[list[tuple[Path, dict, dict]], list
     return finished, unfinished
 
 
+REPO = Path(__file__).resolve().parents[1]
+_PLACEHOLDER = re.compile(r"\{\{([^{}]*)\}\}")
+
+
+def _file_value(fields: list[str]) -> str:
+    if len(fields) not in (3, 4):
+        raise ValueError("expected file:PATH:KEY.PATH[:FMT]")
+    rel, keys = Path(fields[1]), fields[2].split(".")
+    path = REPO / rel
+    # only the committed run records, so that RESULTS.md regenerates on any checkout
+    if rel.is_absolute() or rel.parts[:1] != ("results",) or ".." in rel.parts:
+        raise ValueError(f"{rel}: not a path under results/")
+    if not path.is_file():
+        raise ValueError(f"{rel}: no such file")
+    value = read_json(path)
+    for k in keys:
+        try:
+            value = value[int(k)] if isinstance(value, list) else value[k]
+        except (KeyError, IndexError, ValueError, TypeError):
+            raise ValueError(f"{rel}: no key {k!r} at {fields[2]!r}") from None
+    is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not is_number:
+        raise ValueError(f"{rel}: {fields[2]!r} is not a number")
+    if len(fields) == 4:
+        return format(value, fields[3])
+    return str(value) if isinstance(value, int) else f"{value:.3f}"
+
+
+def _row_value(fields: list[str], runs: dict[str, dict]) -> str:
+    if len(fields) not in (3, 4):
+        raise ValueError("expected RUN:ROW:METRIC[:std|:paper|:seed=S] or file:PATH:KEY.PATH[:FMT]")
+    run, key, metric = fields[:3]
+    if run not in runs:
+        raise ValueError(f"no run {run!r} among the runs given")
+    rows = [r for r in runs[run]["rows"] if r["key"] == key]
+    if len(rows) != 1:
+        raise ValueError(f"run {run!r} has {len(rows)} rows keyed {key!r}")
+    row = rows[0]
+    if metric not in tables.COLUMN_KEYS or metric not in row["mean"]:
+        raise ValueError(f"no metric {metric!r} in {run}/{key}")
+    which = fields[3] if len(fields) == 4 else "mean"
+    if which == "mean":
+        value = row["mean"][metric]
+    elif which == "std":
+        value = row["std"].get(metric)
+    elif which == "paper":
+        value = ((row.get("paper") or {}).get("mean") or {}).get(metric)
+    elif which.startswith("seed=") and which[5:].isdigit() and int(which[5:]) in row["seeds"]:
+        value = row["per_seed"][row["seeds"].index(int(which[5:]))].get(metric)
+    else:
+        raise ValueError(f"{which!r} is not std, paper or seed=S of the seeds {row['seeds']}")
+    # a single seed's std is NaN: no number to print
+    if value is None or math.isnan(value):
+        raise ValueError(f"{run}/{key} has no {which} of {metric}")
+    return _fmt(value, metric)
+
+
+def render_notes(notes: str, runs: list[tuple[Path, dict]]) -> str:
+    """The notes with every placeholder (module docstring) replaced by its value from the records;
+    ValueError naming the placeholder for one that names nothing there, or a stray brace pair."""
+    by_name = {d.name: res for d, res in runs}
+
+    def value(m: re.Match) -> str:
+        fields = m.group(1).split(":")
+        try:
+            if fields[0] == "file":
+                return _file_value(fields)
+            return _row_value(fields, by_name)
+        except ValueError as e:
+            raise ValueError(f"notes placeholder {m.group(0)}: {e}") from None
+
+    text = _PLACEHOLDER.sub(value, notes)
+    for stray in ("{{", "}}"):
+        if stray in text:
+            raise ValueError(f"notes: unmatched {stray!r} near {text[text.index(stray):][:60]!r}")
+    return text
+
+
+def grasping_command(run_dir: Path, config: dict, results: dict) -> str:
+    """The grasping command that reproduces a run, from its records: the dataset folder's name,
+    the preset, the methods, the training steps (each method's train.json), the trials per
+    object and the conditions that ran."""
+    methods = config["methods"]
+    steps = {
+        read_json(run_dir / m / "train.json")["train_config"]["steps"]
+        for m in methods
+        if (run_dir / m / "train.json").is_file()
+    }
+    parts = [
+        "python experiments/grasping.py",
+        f"--data {config['data']['dir_name']}",
+        f"--preset {config['preset']}",
+        f"--methods {','.join(methods)}",
+    ]
+    if len(steps) == 1:
+        parts.append(f"--steps {steps.pop()}")
+    parts.append(f"--trials-per-object {config['trials_per_object']}")
+    if "phys/reversed" in results["eval_s"]:
+        parts.append("--reversed-control")
+    if "phys/pred" in results["eval_s"]:
+        parts.append(f"--predictor {config.get('predictor', {}).get('run', 'RUN_DIR')}")
+    return " ".join(parts)
+
+
 def grasping_section(run_dir: Path) -> list[str]:
     """The grasping experiment's generated tables (experiments/grasping_report.py) and where
     they ran: the policy results of Sec. V-B (outcomes figure, Table VI)."""
@@ -476,7 +597,7 @@ def grasping_section(run_dir: Path) -> list[str]:
         f"## Grasping policies ({run_dir.name})",
         "",
         (
-            f"`python experiments/grasping.py` (preset {config['preset']}, {where}, created "
+            f"`{grasping_command(run_dir, config, results)}` ({where}, created "
             f"{config['created']}; training and closed-loop evaluation {seconds / 60:.0f} min; "
             f"figures `outcomes.png` and `force_trend.png` in its record `{run_dir.name}`)."
         ),
@@ -516,7 +637,7 @@ def build(
     if notes:
         # Prose kept in git (what is missing, what differs from the paper's set-up), after the
         # findings it explains.
-        lines += ["", notes.strip()]
+        lines += ["", render_notes(notes, runs).strip()]
     if grasping:
         lines += ["", "# The grasping policy (Sec. V-B)", ""]
         for d in grasping:
@@ -550,7 +671,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("runs", nargs="+", type=Path, help="run folders (with results.json)")
     parser.add_argument("--out", type=Path, default=Path("RESULTS.md"))
     parser.add_argument(
-        "--notes", type=Path, default=None, help="markdown appended as is (prose, no numbers)"
+        "--notes",
+        type=Path,
+        default=None,
+        help="markdown appended after the findings; its numbers are placeholders filled from "
+        "the runs' records: {{RUN:ROW:METRIC}} (the row's mean), {{RUN:ROW:METRIC:std}}, "
+        "{{RUN:ROW:METRIC:seed=S}}, {{RUN:ROW:METRIC:paper}}, "
+        "{{file:results/PATH.json:KEY.PATH[:FMT]}} (module docstring)",
     )
     parser.add_argument(
         "--archive",

@@ -1,9 +1,13 @@
 """RESULTS.md and the README's headline table are what experiments.results_md writes from the
 committed run records (results/), not text typed by hand."""
 
+import json
 import re
 import shlex
+import statistics
 from pathlib import Path
+
+import pytest
 
 from experiments import results_md
 
@@ -15,25 +19,106 @@ def _command() -> tuple[list[Path], dict[str, str]]:
     line = (ROOT / "RESULTS.md").read_text().splitlines()[2]
     words = shlex.split(re.search(r"`python -m experiments\.results_md ([^`]*)`", line).group(1))
     first = next(i for i, w in enumerate(words) if w.startswith("--"))
-    options = dict(zip(words[first::2], words[first + 1 :: 2]))
+    options: dict[str, list[str]] = {}
+    for w in words[first:]:
+        if w.startswith("--"):
+            key = options.setdefault(w, [])
+        else:
+            key.append(w)
     return [ROOT / w for w in words[:first]], options
 
 
 def test_results_md_is_the_generators_output_for_its_own_command():
     runs, options = _command()
     assert "--out" not in options and all((d / "results.json").is_file() for d in runs)
-    notes = (ROOT / options["--notes"]).read_text() if "--notes" in options else None
+    notes = (ROOT / options["--notes"][0]).read_text() if "--notes" in options else None
     # The line after the title holds the generation time, the only part that differs.
-    grasping = [ROOT / options["--grasping"]] if "--grasping" in options else None
+    grasping = [ROOT / g for g in options["--grasping"]] if "--grasping" in options else None
     built = results_md.build(runs, "", notes=notes, grasping=grasping).splitlines()[3:]
     assert built == (ROOT / "RESULTS.md").read_text().splitlines()[3:]
 
 
 def test_readme_headline_block_is_generated_from_the_same_runs():
     runs, options = _command()
-    assert options.get("--readme") == "README.md"
+    assert options.get("--readme") == ["README.md"]
     finished, _ = results_md.read_runs(runs)
     block = results_md.headline_markdown([(d, res) for d, res, _ in finished])
     readme = (ROOT / "README.md").read_text()
     between = readme.split(results_md.HEADLINE_BEGIN, 1)[1].split(results_md.HEADLINE_END, 1)[0]
     assert between == f"\n{block}\n"
+
+
+def _hand_made_run(tmp_path: Path) -> tuple[Path, dict]:
+    """A run record of two seeds with a row `r1`; its mean and std as a run would write them."""
+    per_seed = [
+        {"mass_acc": 0.5, "stiffness_mape": 10.0},
+        {"mass_acc": 0.7, "stiffness_mape": 20.126},
+    ]
+    row = {
+        "key": "r1",
+        "seeds": [3, 7],
+        "per_seed": per_seed,
+        "mean": {k: statistics.mean(s[k] for s in per_seed) for k in per_seed[0]},
+        "std": {k: statistics.stdev(s[k] for s in per_seed) for k in per_seed[0]},
+        "paper": {"mean": {"mass_acc": 0.875, "stiffness_mape": None}},
+    }
+    return tmp_path / "run-x", {"rows": [row]}
+
+
+def test_notes_placeholders_render_the_records_values(tmp_path):
+    runs = [_hand_made_run(tmp_path)]
+    text = (
+        "mass {{run-x:r1:mass_acc}} +- {{run-x:r1:mass_acc:std}}, MAPE {{run-x:r1:stiffness_mape}}%"
+        " (seed 7: {{run-x:r1:stiffness_mape:seed=7}}%), paper {{run-x:r1:mass_acc:paper}}"
+    )
+    # (0.5 + 0.7) / 2; the sample std of the two is 0.1 * sqrt(2); MAPEs with 2 decimals
+    assert results_md.render_notes(text, runs) == (
+        "mass 0.600 +- 0.141, MAPE 15.06% (seed 7: 20.13%), paper 0.875"
+    )
+
+
+def test_notes_file_placeholders_read_a_committed_record():
+    record = json.loads((ROOT / "results/heldout-paper/results.json").read_text())
+    text = (
+        "{{file:results/heldout-paper/results.json:rows.0.mean.friction_acc}} in "
+        "{{file:results/heldout-paper/results.json:wall_time_s:.0f}} s, "
+        "{{file:results/heldout-paper/results.json:rows.0.n_seeds}} seeds"
+    )
+    assert results_md.render_notes(text, []) == (
+        f"{record['rows'][0]['mean']['friction_acc']:.3f} in {round(record['wall_time_s'])} s, "
+        f"{record['rows'][0]['n_seeds']} seeds"
+    )
+
+
+@pytest.mark.parametrize(
+    "placeholder",
+    [
+        "{{run-y:r1:mass_acc}}",
+        "{{run-x:r2:mass_acc}}",
+        "{{run-x:r1:friction_acc}}",
+        "{{run-x:r1:mass_accuracy}}",
+        "{{run-x:r1:mass_acc:seed=1}}",
+        "{{run-x:r1:mass_acc:median}}",
+        "{{run-x:r1:stiffness_mape:paper}}",
+        "{{run-x:r1}}",
+        "{{file:results/heldout-paper/results.json:rows.9.mean.mass_acc}}",
+        "{{file:results/heldout-paper/results.json:rows.0.label}}",
+        "{{file:results/no-such-run/results.json:wall_time_s}}",
+        "{{file:README.md:wall_time_s}}",
+    ],
+)
+def test_an_unknown_notes_placeholder_fails_naming_it(tmp_path, placeholder):
+    with pytest.raises(ValueError, match=re.escape(placeholder)):
+        results_md.render_notes(f"text {placeholder} text", [_hand_made_run(tmp_path)])
+
+
+def test_a_malformed_notes_placeholder_fails():
+    with pytest.raises(ValueError, match="unmatched"):
+        results_md.render_notes("mass {{run-x:r1:mass_acc} here", [])
+
+
+def test_the_notes_type_no_decimal_number_by_hand():
+    """Every decimal in the notes is a placeholder filled from a record (or code, in backticks)."""
+    text = (ROOT / "docs/results_notes.md").read_text()
+    prose = re.sub(r"`[^`]*`", "", re.sub(r"\{\{[^{}]*\}\}", "", text))
+    assert re.findall(r"\d+\.\d+", prose) == []
