@@ -20,8 +20,6 @@ import os
 import sys
 import time
 
-import jax
-
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from train_step import _flops, parse_overrides, setup
 
@@ -67,7 +65,10 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--preset", default="paper", choices=("paper", "cpu", "tiny"))
     parser.add_argument("--ablations", default=",".join(ABLATIONS), help="comma-separated")
-    parser.add_argument("--batch", type=int, default=32, help="windows per step and seed")
+    # --batch-size: the experiment scripts' spelling
+    parser.add_argument(
+        "--batch", "--batch-size", type=int, default=32, help="windows per step and seed"
+    )
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--dtype", default="bfloat16", choices=("float32", "bfloat16"))
     parser.add_argument(
@@ -89,6 +90,8 @@ def main(argv=None) -> int:
     unknown = sorted(set(ablations) - set(ABLATIONS))
     if unknown:
         parser.error(f"--ablations: unknown {unknown}; expected some of {list(ABLATIONS)}")
+    # JAX loads once the options are checked: `--help` needs none of it
+    import jax
 
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind} (jax {jax.__version__})", flush=True)

@@ -19,16 +19,16 @@ import tempfile
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-
-from vitacphys_jax import checkpoint
-
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from train_step import init_states
 
+# JAX and orbax are imported by the functions that run: `--help` needs neither.
+
 
 def _state(preset: str, num_seeds: int, text_dim: int):
+    import jax
+    import jax.numpy as jnp
+
     _, _, state = init_states(preset, num_seeds, {"text_dim": text_dim})
     # Fresh Adam moments are zeros, which compress to nothing; trained ones do not.
     leaves, tree = jax.tree.flatten(state.opt_state)
@@ -52,6 +52,9 @@ def main(argv=None) -> None:
     parser.add_argument("--text-dim", type=int, default=384)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
+    import jax
+
+    from vitacphys_jax import checkpoint
 
     state = _state(args.preset, args.seeds, args.text_dim)
     jax.block_until_ready(state)

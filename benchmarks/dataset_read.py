@@ -17,11 +17,10 @@ import argparse
 import os
 import time
 
-import jax
-
 from data_pipeline.dataset_format import list_episode_ids
-from data_pipeline.loader import load_dataset
 from data_pipeline.validate import validate_dataset
+
+# JAX (and the loader, which imports it) is imported once the options parse: `--help` needs none.
 
 
 def main(argv=None) -> int:
@@ -30,6 +29,10 @@ def main(argv=None) -> int:
     parser.add_argument("--processes", default="0,2", help="comma-separated worker counts")
     parser.add_argument("--repeats", type=int, default=2)
     args = parser.parse_args(argv)
+    import jax
+
+    from data_pipeline.loader import load_dataset
+
     n = len(list_episode_ids(args.dataset_dir))
     print(f"{args.dataset_dir}: {n} episodes, {os.cpu_count()} cores, {jax.devices()[0]}")
     print(f"{'workers':>7} {'validate s':>11} {'load s':>8}")

@@ -19,26 +19,37 @@ against a plain one near zero.
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
 
-import jax
-import jax.numpy as jnp
-
 from experiments.run_record import write_json
 
+# JAX is imported by the functions that run: `--help` needs none of it.
 
-@jax.jit
-def reader(x, y, loops):
-    """sum(x) + the sum of c -> tanh(c @ y) / n applied `loops` times from y: reads x, runs long;
-    `loops` is traced, so one compilation serves every length."""
-    n = y.shape[0]
-    out = jax.lax.fori_loop(0, loops, lambda _, c: jnp.tanh(c @ y) / n, y)
-    return x.sum() + out.sum()
+
+@functools.cache
+def jitted_reader():
+    """reader(x, y, loops): sum(x) + the sum of c -> tanh(c @ y) / n applied `loops` times from
+    y: reads x, runs long; `loops` is traced, so one compilation serves every length."""
+    import jax
+    import jax.numpy as jnp
+
+    @jax.jit
+    def reader(x, y, loops):
+        n = y.shape[0]
+        out = jax.lax.fori_loop(0, loops, lambda _, c: jnp.tanh(c @ y) / n, y)
+        return x.sum() + out.sum()
+
+    return reader
 
 
 def calibrate(n: int, reader_ms: float) -> tuple[int, float]:
     """Loop count making the reader run about `reader_ms`, and its measured median run time."""
+    import jax
+    import jax.numpy as jnp
+
+    reader = jitted_reader()
     x, y = jnp.ones((4,)), jnp.ones((n, n), jnp.float32)
     loops = 4
     jax.block_until_ready(reader(x, y, loops))
@@ -56,6 +67,10 @@ def calibrate(n: int, reader_ms: float) -> tuple[int, float]:
 
 def time_writer(loops: int, writer, mb: int, n: int, repeats: int) -> dict:
     """Median host milliseconds for the writer's dispatch to return, the reader in flight."""
+    import jax
+    import jax.numpy as jnp
+
+    reader = jitted_reader()
     y = jnp.ones((n, n), jnp.float32)
     elements = mb * (1 << 20) // 4
     dispatch, total = [], []
@@ -94,6 +109,7 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json", default=None, help="also write the rows here")
     args = parser.parse_args(argv)
+    import jax
 
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind} (jax {jax.__version__})")

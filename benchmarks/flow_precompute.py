@@ -21,19 +21,22 @@ import os
 import tempfile
 import time
 
-import cv2
 import numpy as np
 
 from data_pipeline.dataset_format import episode_path, list_episode_ids, read_episode
 from data_pipeline.flow_cache import DEFAULT_FLOW, build_flow_cache, farneback
 from data_pipeline.synthetic import PRESETS, write_synthetic_dataset
-from vitacphys_jax.windows import flow_pairs
+
+# OpenCV and the window layout (which imports JAX) are imported by the functions that run:
+# `--help` needs neither.
 
 PAPER_EPISODES = 1800
 
 
 def single_core_costs(dataset_dir, repeats: int = 3) -> tuple[float, float]:
     """Seconds per Farneback call in this process: (RGB 160x90 gray, one 60x40 tactile pad)."""
+    import cv2
+
     cv2.setNumThreads(1)
     episode = read_episode(episode_path(dataset_dir, list_episode_ids(dataset_dir)[0]))
     gray = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in episode["rgb"]])
@@ -64,6 +67,10 @@ def main() -> None:
     )
     parser.add_argument("--processes", type=int, default=os.cpu_count())
     args = parser.parse_args()
+    import cv2
+
+    from vitacphys_jax.windows import flow_pairs
+
     # one vertical and one shaking trial per object; the ontology needs three objects
     objects = max(3, round(args.episodes / 2))
     config = dataclasses.replace(

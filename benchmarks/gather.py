@@ -14,18 +14,23 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import TYPE_CHECKING
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from vitacphys_jax import windows as W
+if TYPE_CHECKING:
+    from vitacphys_jax import windows as W
+
+# JAX and the window layout (which imports it) are imported by the functions that use them:
+# `--help` needs neither.
 
 PAPER_EPISODES = 1800
 
 
 def footprint(n_episodes: int, length: int, contact: int, text_dim: int) -> dict[str, int]:
     """Bytes per array of a WindowDataset with identical episodes, from shapes alone."""
+    from vitacphys_jax import windows as W
+
     lay = W.layout(np.full(n_episodes, length), np.full(n_episodes, contact))
     sizes = {
         "rgb (uint8)": lay.n_frames * int(np.prod(W.RGB_HW3)),
@@ -41,6 +46,8 @@ def footprint(n_episodes: int, length: int, contact: int, text_dim: int) -> dict
 
 def _pattern(shape, dtype, salt: int):
     """Cheap non-constant content (gather speed does not depend on the values)."""
+    import jax.numpy as jnp
+
     n = int(np.prod(shape))
     return (
         ((jnp.arange(n, dtype=jnp.uint32) * jnp.uint32(2654435761) + jnp.uint32(salt)) % 251)
@@ -51,6 +58,11 @@ def _pattern(shape, dtype, salt: int):
 
 def filled_dataset(n_episodes: int, length: int, contact: int, text_dim: int) -> W.WindowDataset:
     """A WindowDataset of the right shapes and dtypes, filled on the device."""
+    import jax
+    import jax.numpy as jnp
+
+    from vitacphys_jax import windows as W
+
     lay = W.layout(np.full(n_episodes, length), np.full(n_episodes, contact))
     n = n_episodes
     fill = jax.jit(_pattern, static_argnums=(0, 1, 2))
@@ -74,6 +86,8 @@ def filled_dataset(n_episodes: int, length: int, contact: int, text_dim: int) ->
 
 def time_gather(fn, dataset, episode_IxB, t_IxB, repeats: int) -> float:
     """Seconds per call, best of `repeats` passes over the precomputed index batches."""
+    import jax
+
     jax.block_until_ready(fn(dataset, episode_IxB[0], t_IxB[0]))  # compile
     best = float("inf")
     for _ in range(repeats):
@@ -98,6 +112,10 @@ def main() -> None:
     parser.add_argument("--iters", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=2)
     args = parser.parse_args()
+    import jax
+    import jax.numpy as jnp
+
+    from vitacphys_jax import windows as W
 
     device = jax.devices()[0]
     print(f"device: {device.platform} ({device.device_kind}), jax {jax.__version__}")

@@ -27,17 +27,12 @@ import os
 import platform
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from vitacphys_jax.batch_spec import random_batch, required_input_keys
 from vitacphys_jax.config import model_preset
-from vitacphys_jax.deploy import predictor_stream as ps
 from vitacphys_jax.flow import DEFAULT_FLOW, rgb_pair_flow, tactile_pair_flow, to_gray
-from vitacphys_jax.inference import make_predict
-from vitacphys_jax.normalization import StiffnessNormalizer
-from vitacphys_jax.predictor import ViTacPhys
+
+# JAX, the model and onnxruntime are imported by the functions that run: `--help` needs none.
 
 EDGES = tuple(float(x) for x in np.geomspace(0.2, 5.0, 9))
 TEXT_DIMS = {"tiny": 12, "cpu": 384, "paper": 768}
@@ -50,6 +45,8 @@ def stats(seconds) -> dict:
 
 
 def timed(fn, ticks: int, warmup: int) -> dict:
+    import jax
+
     for _ in range(warmup):
         jax.block_until_ready(fn())
     times = []
@@ -71,6 +68,15 @@ def moving_episode(n: int, seed: int = 0):
 
 
 def predictor_rows(preset: str, ticks: int, warmup: int, onnx: bool, ort_threads) -> list[dict]:
+    import jax
+    import jax.numpy as jnp
+
+    from vitacphys_jax.batch_spec import random_batch, required_input_keys
+    from vitacphys_jax.deploy import predictor_stream as ps
+    from vitacphys_jax.inference import make_predict
+    from vitacphys_jax.normalization import StiffnessNormalizer
+    from vitacphys_jax.predictor import ViTacPhys
+
     cfg = model_preset(preset, text_dim=TEXT_DIMS[preset])
     batch = random_batch(0, cfg, 1)
     inputs = {k: batch[k] for k in ("rgb", "tactile", "rgb_flow", "tactile_flow", "text",
@@ -134,6 +140,9 @@ def flow_row(ticks: int, warmup: int) -> dict:
 
 
 def policy_rows(preset: str, ticks: int, warmup: int, onnx: bool, ort_threads) -> list[dict]:
+    import jax
+    import jax.numpy as jnp
+
     from vitacphys_jax.deploy import onnx_export as ox
     from vitacphys_jax.policy import objective
     from vitacphys_jax.policy.config import policy_preset, policy_train_preset
@@ -165,8 +174,11 @@ def main(argv=None) -> int:
     parser.add_argument("--warmup", type=int, default=10)
     parser.add_argument("--no-onnx", action="store_true")
     parser.add_argument("--ort-threads", type=int, default=None)
-    parser.add_argument("--out", default="latency.json")
+    # --json: the other benchmarks' spelling of the results file
+    parser.add_argument("--out", "--json", default="latency.json")
     args = parser.parse_args(argv)
+    import jax
+
     if args.ticks < 200:
         print(f"note: {args.ticks} ticks (< 200): p99 rests on few samples")
     onnx = not args.no_onnx

@@ -25,8 +25,6 @@ import sys
 import tempfile
 import time
 
-import jax
-
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from train_step import parse_overrides, setup
 
@@ -138,7 +136,8 @@ def summarise(
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--preset", default="paper", choices=("paper", "cpu", "tiny"))
-    parser.add_argument("--batch", type=int, default=32)
+    # --batch-size: the experiment scripts' spelling
+    parser.add_argument("--batch", "--batch-size", type=int, default=32)
     parser.add_argument("--seeds", type=int, default=1)
     parser.add_argument("--dtype", default="bfloat16", choices=("float32", "bfloat16"))
     parser.add_argument("--steps", type=int, default=5, help="traced steps")
@@ -150,6 +149,8 @@ def main(argv=None) -> int:
     parser.add_argument("--trace-dir", default=None, help="keep the raw trace here")
     parser.add_argument("--json", default=None, help="also write the summary to this JSON file")
     args = parser.parse_args(argv)
+    # JAX loads once the options parse: `--help` needs none of it
+    import jax
 
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind} (jax {jax.__version__})", flush=True)

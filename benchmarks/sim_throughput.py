@@ -15,14 +15,17 @@ from __future__ import annotations
 import argparse
 import time
 
-import jax
 import numpy as np
 
 from experiments.run_record import write_json
-from vitacphys_jax.sim import catalogue, env, rollout, world
+from vitacphys_jax.sim import catalogue
+
+# JAX and the MJX lab are imported by the functions that run: `--help` needs neither.
 
 
 def _peak_gib() -> float | None:
+    import jax
+
     stats = jax.devices()[0].memory_stats() or {}
     peak = stats.get("peak_bytes_in_use")
     return None if peak is None else peak / 2**30
@@ -43,6 +46,10 @@ def _timed(fn, repeats: int) -> tuple[float, float, object]:
 def bench(
     batch: int, n_frames: int, render_frames: int, chunk: int, repeats: int, seed: int
 ) -> dict:
+    import jax
+
+    from vitacphys_jax.sim import env, rollout, world
+
     specs_all = catalogue.make_catalogue(seed)
     specs = [specs_all[i % len(specs_all)] for i in range(batch)]
     protocols = [env.PROTOCOLS[i % 2] for i in range(batch)]
@@ -86,6 +93,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
+    import jax
+
     device = jax.devices()[0]
     chunk = args.chunk or (1 if device.platform == "cpu" else 1024)
     print(

@@ -20,17 +20,21 @@ import functools
 import statistics
 import time
 
-import flax.linen as nn
-import jax
-import jax.numpy as jnp
+from vitacphys_jax.config import POOL_FORMS
 
-from vitacphys_jax import encoders
+# Flax and JAX are imported by the functions that run: `--help` needs neither.
 
 SIZES = {"visual": (45, 80), "tactile": (90, 20)}
 
 
 def time_form(form: str, hw: tuple[int, int], images: int, dtype, steps: int) -> dict:
     """Median waited and back-to-back milliseconds of one jitted forward + backward."""
+    import flax.linen as nn
+    import jax
+    import jax.numpy as jnp
+
+    from vitacphys_jax import encoders
+
     bn = nn.BatchNorm(use_running_average=False, momentum=0.9, epsilon=1e-5, dtype=dtype)
     pool = functools.partial(encoders.relu_max_pool, form=form)
     key_x, key_w = jax.random.split(jax.random.key(0))
@@ -75,8 +79,11 @@ def main(argv=None):
     ap.add_argument("--images", type=int, default=448, help="stem outputs per call (N)")
     ap.add_argument("--dtype", default="bfloat16", choices=("float32", "bfloat16"))
     ap.add_argument("--steps", type=int, default=30)
-    ap.add_argument("--forms", default=",".join(encoders.POOL_FORMS))
+    ap.add_argument("--forms", default=",".join(POOL_FORMS))
     args = ap.parse_args(argv)
+    import jax
+    import jax.numpy as jnp
+
     dtype = jnp.bfloat16 if args.dtype == "bfloat16" else jnp.float32
     dev = jax.devices()[0]
     print(f"device: {dev.platform} {dev.device_kind} (jax {jax.__version__}); N={args.images}")

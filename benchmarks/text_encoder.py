@@ -16,15 +16,14 @@ import argparse
 import platform
 import time
 
-import jax
 import numpy as np
 from rich.console import Console
 from rich.table import Table
 
 from data_pipeline.describers import PreContactView
 from data_pipeline.scene_describer import SceneDescriber
-from vitacphys_jax.text import encode_texts, load_text_encoder
-from vitacphys_jax.text.tokenizer import tokenize
+
+# JAX and the text encoder are imported by the functions that run: `--help` needs neither.
 
 SHAPES = ("cylinder", "box", "sphere", "capsule", "ellipsoid")
 MATERIALS = ("plastic", "metal", "glass", "cardboard", "foam", "rubber", "ceramic", "fruit")
@@ -63,6 +62,8 @@ def long_texts(short: list[str]) -> list[str]:
 
 
 def run(encoder, texts, batch_size, buckets) -> tuple[float, float]:
+    from vitacphys_jax.text import encode_texts
+
     t0 = time.perf_counter()
     encode_texts(encoder, texts, batch_size=batch_size, length_buckets=buckets)  # compiles
     compile_s = time.perf_counter() - t0
@@ -89,6 +90,10 @@ def main() -> None:
     parser.add_argument("--dtypes", default="float32,bfloat16")
     parser.add_argument("--encoder", default=None, help="sentence-transformers folder")
     args = parser.parse_args()
+    import jax
+
+    from vitacphys_jax.text import load_text_encoder
+    from vitacphys_jax.text.tokenizer import tokenize
 
     device = jax.devices()[0]
     console = Console(width=110)

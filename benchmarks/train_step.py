@@ -29,16 +29,13 @@ import statistics
 import sys
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from experiments.run_record import write_json
-from vitacphys_jax import train
-from vitacphys_jax.batch_spec import random_batch
-from vitacphys_jax.config import model_preset, train_preset
-from vitacphys_jax.normalization import StiffnessNormalizer
-from vitacphys_jax.sharding import seed_mesh
+from vitacphys_jax.config import SEED_LOOPS, model_preset, train_preset
+
+# JAX and the training step are imported by the functions that run (ablation_cost.py and
+# profile_step.py import these too): `--help` needs neither.
 
 
 def _flops(stage) -> float:
@@ -64,6 +61,8 @@ def _serial_copied_gb(step, states, batch_s, num_seeds: int, scan_steps: int) ->
     """`_copied_gb` of one training step of the serial loop (batch_s: the call's (S, B, ...)
     batch, or (S, K, B, ...) for K scanned steps): S calls of its gradient program (which takes
     the step index too when K > 1) and one of its update program."""
+    import jax
+
     indices = (np.int32(0),) * (1 if scan_steps == 1 else 2)  # seed, and step when K > 1
     gradient = step.one_seed.lower(states, *indices, batch_s)
     phase = jax.eval_shape(step.one_seed, states, *indices, batch_s)
@@ -105,6 +104,12 @@ def configs(preset, num_seeds, overrides, batch=None):
 
 def init_states(preset, num_seeds, overrides, batch=None):
     """(model config, train config, freshly initialised states) of a preset for S seeds."""
+    import jax
+    import jax.numpy as jnp
+
+    from vitacphys_jax import train
+    from vitacphys_jax.normalization import StiffnessNormalizer
+
     model_cfg, train_cfg = configs(preset, num_seeds, overrides, batch)
     keys = jax.random.split(jax.random.key(0), num_seeds)
     norms = StiffnessNormalizer(jnp.zeros(num_seeds), jnp.ones(num_seeds))
@@ -118,6 +123,12 @@ def setup(preset, num_seeds, dtype, batch, overrides, seed_loop="auto", scan_ste
     scan_steps K > 1: the step runs K training steps in one call (`lax.scan`, as the training
     loop's chunks do), on batch leaves (S, K, B, ...): the same batch K times.
     """
+    import jax
+    import jax.numpy as jnp
+
+    from vitacphys_jax import train
+    from vitacphys_jax.batch_spec import random_batch
+
     model_cfg, train_cfg, states = init_states(
         preset, num_seeds, {**overrides, "compute_dtype": dtype}, batch
     )
@@ -142,6 +153,10 @@ def flops_on_cpu(preset, num_seeds, dtype, batch, overrides, states, batch_s) ->
     The lowered program is backend-independent, but GPU plugins do not implement its cost
     analysis; only lowering happens here (no compilation, no arrays: shapes and dtypes only).
     """
+    import jax
+
+    from vitacphys_jax import train
+
     model_cfg, train_cfg = configs(preset, num_seeds, {**overrides, "compute_dtype": dtype}, batch)
     step = train.make_train_step(
         model_cfg,
@@ -178,6 +193,11 @@ def bench(
     seed_loop: str = "auto",
     scan_steps: int = 1,
 ) -> dict:
+    import jax
+
+    from vitacphys_jax import train
+    from vitacphys_jax.sharding import seed_mesh
+
     k = scan_steps
     step, states, batch_s = setup(preset, num_seeds, dtype, batch, overrides, seed_loop, k)
     loop = train.resolve_seed_loop(seed_loop, seed_mesh(num_seeds))
@@ -252,7 +272,10 @@ def bench(
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--preset", default="paper", choices=("paper", "cpu", "tiny"))
-    parser.add_argument("--batch", type=int, default=32, help="windows per step and seed")
+    # --batch-size: the experiment scripts' spelling
+    parser.add_argument(
+        "--batch", "--batch-size", type=int, default=32, help="windows per step and seed"
+    )
     parser.add_argument("--seeds", default="1,3", help="comma-separated seed counts")
     parser.add_argument("--dtypes", default="float32,bfloat16")
     parser.add_argument("--steps", type=int, default=30, help="timed steps (median reported)")
@@ -268,7 +291,7 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--seed-loop",
         default="auto",
-        choices=train.SEED_LOOPS,
+        choices=SEED_LOOPS,
         help="vmap the step over seeds, unroll it into S copies, call a single-seed program "
         "S times (serial), or auto (unroll on one device, else vmap)",
     )
@@ -287,6 +310,7 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
     args = parser.parse_args(argv)
+    import jax
 
     device = jax.devices()[0]
     print(

@@ -28,7 +28,6 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import h5py
 import numpy as np
 from tqdm import tqdm
@@ -58,7 +57,9 @@ from vitacphys_jax.flow import (  # noqa: F401  (re-exported: the cache's names 
     tactile_pair_flow,
     to_gray,
 )
-from vitacphys_jax.windows import flow_pairs
+
+# OpenCV and the window layout (`vitacphys_jax.windows`, which imports JAX) are imported where
+# flows are computed or checked: `--help` and the cache's names above need neither.
 
 
 def compute_episode_flow(
@@ -72,6 +73,8 @@ def compute_episode_flow(
       pairs `(P, 2)` int64, rgb_flow `(P, 90, 160, 2)` float16,
       tactile_flow `(P, 180, 40, 2)` float16.
     """
+    from vitacphys_jax.windows import flow_pairs
+
     pairs_P2 = flow_pairs(rgb.shape[0], contact)
     if PAD_HW[0] != PAD_H:
         raise AssertionError(f"pad height {PAD_HW[0]} of the format, {PAD_H} of the flow")
@@ -146,6 +149,8 @@ def write_flow_file(
     contact: int,
 ):
     """Atomically write one cache file (temporary name in the same folder, then os.replace)."""
+    import cv2
+
     tmp = temporary_path(path)
     try:
         with h5py.File(tmp, "w") as f:
@@ -165,6 +170,8 @@ def write_flow_file(
 
 
 def _init_worker():
+    import cv2
+
     cv2.setNumThreads(
         1
     )  # one episode per process; OpenCV's own threads would oversubscribe the cores
@@ -267,6 +274,8 @@ def read_episode_flow(
         raise DatasetError(
             [Problem(name, "file", f"unreadable flow cache file ({error})")]
         ) from error
+    from vitacphys_jax.windows import flow_pairs
+
     if not np.array_equal(pairs, flow_pairs(length, contact)):
         raise DatasetError(
             [Problem(name, "/pairs", "do not match the episode's frame pairs (stale cache)")]
@@ -280,7 +289,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("dataset_dir", type=Path)
     parser.add_argument(
-        "--processes", type=int, default=None, help="worker processes (default: all cores)"
+        "--processes",
+        "--flow-processes",  # the experiment scripts' spelling
+        type=int,
+        default=None,
+        help="worker processes (default: all cores)",
     )
     args = parser.parse_args(argv)
     summary = build_flow_cache(args.dataset_dir, processes=args.processes)

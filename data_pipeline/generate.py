@@ -27,8 +27,8 @@ import sys
 import time
 from concurrent.futures import wait as futures_wait
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import jax
 import numpy as np
 from rich.console import Console
 from rich.table import Table
@@ -48,9 +48,13 @@ from data_pipeline.dataset_format import (
 from data_pipeline.episode_writer import EpisodeWriter
 from data_pipeline.ontology import write_ontology
 from data_pipeline.workers import default_processes, spawn_pool
-from vitacphys_jax import contact
-from vitacphys_jax.sim import catalogue, measurement, presets, robot_objects, rollout
-from vitacphys_jax.sim import env as env_lib
+from vitacphys_jax.sim import catalogue, presets
+
+if TYPE_CHECKING:
+    import jax
+
+# JAX and the MJX lab are imported by the functions that simulate: `--help` (and the presets'
+# names it lists) needs neither.
 
 PRE, POST = 5, 30  # frames kept before the detected contact onset, and from it on
 MAX_ATTEMPTS = 3  # a trial whose onset falls outside the simulated span is re-drawn
@@ -67,6 +71,10 @@ class Trial:
     attempt: int = 0
 
     def key(self, seed: int) -> jax.Array:
+        import jax
+
+        from vitacphys_jax.sim import env as env_lib
+
         k = jax.random.key(seed)
         for v in (
             self.kind,
@@ -81,6 +89,8 @@ class Trial:
 
 def select_objects(preset: presets.GeneratorPreset, seed: int):
     if preset.embodiment == "robot":
+        from vitacphys_jax.sim import robot_objects
+
         specs = robot_objects.robot_objects(seed)
     else:
         specs = catalogue.make_catalogue(seed)
@@ -92,6 +102,8 @@ def select_objects(preset: presets.GeneratorPreset, seed: int):
 
 
 def on_gpu() -> bool:
+    import jax
+
     return jax.default_backend() not in ("cpu",)
 
 
@@ -108,6 +120,10 @@ def shard_owns(batch_index: int, attempt: int, shard: int, n_shards: int) -> boo
 
 def _run_batch(embodiment, specs, trials, seed, batch, n_frames):
     """Simulate trials (padded to `batch` with copies of the last one); numpy records."""
+    import jax
+
+    from vitacphys_jax.sim import rollout
+
     pad = batch - len(trials)
     full = list(trials) + [trials[-1]] * pad
     keys = jax.random.wrap_key_data(
@@ -131,6 +147,8 @@ def choose_batch(counts: list[int], b_max: int) -> int:
 
 def render_trials(embodiment, objs, qpos_BFq, group: int, chunk: int) -> np.ndarray:
     """Render trials in fixed groups of `group` (padding the last) so one program serves all."""
+    from vitacphys_jax.sim import rollout
+
     out = []
     for i in range(0, len(objs), group):
         part_objs = list(objs[i : i + group])
@@ -177,6 +195,9 @@ def measure_objects(
         rows = read_objects_table(out)
         if [r["object_id"] for r in rows] == [s.object_id for s in specs]:
             return rows, {"reused": True}
+    from vitacphys_jax.sim import env as env_lib
+    from vitacphys_jax.sim import measurement
+
     population = tuple(specs) if population is None else tuple(population)
     pos = {s.object_id: i for i, s in enumerate(population)}
     measured = [pos[s.object_id] for s in specs]
@@ -266,6 +287,8 @@ def _episode_phase(out: Path, preset, specs, seed: int, batch: int, write_proces
     other lanes of their vmapped batch, not their own key or computation.
     on_episodes(n): told of each batch's episodes as they are written or found on disk.
     """
+    from vitacphys_jax import contact
+
     gpu = on_gpu()
     chunk = preset.render_chunk_gpu if gpu else preset.render_chunk_cpu
     trials = episode_trials(specs, preset)
@@ -410,6 +433,8 @@ def _wait_shards(out: Path, futures, total: int, progress: bool) -> dict:
 
 
 def _use_compile_cache(out: Path) -> None:
+    import jax
+
     jax.config.update("jax_compilation_cache_dir", str(out / "cache" / "xla"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
@@ -437,6 +462,8 @@ def generate(
     measure_alongside: with one simulating process too, simulate the episodes in a spawned worker
       while this process measures, if a core is left over (CPU backend only; same files).
     """
+    import jax
+
     if sim_processes < 1:
         raise ValueError(f"sim_processes must be >= 1, got {sim_processes}")
     if sim_processes > 1 and on_gpu():
@@ -593,7 +620,8 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="do not keep compiled XLA programs in DIR/cache/xla",
     )
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    # --no-progress: the experiment scripts' spelling
+    parser.add_argument("--quiet", "--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--write-processes", type=int, default=None,
                         help="processes writing episode files while simulation goes on (0: inline; "
                         "default: half the cores up to 8, none below 6 cores)")

@@ -382,7 +382,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     )
     parser.add_argument("dataset")
-    parser.add_argument("--folds", type=int, default=5)
+    # --cv-folds: the experiment scripts' spelling of the object-level folds
+    parser.add_argument("--folds", "--cv-folds", type=int, default=5)
     parser.add_argument(
         "--windows", action="store_true", help="one row per window, from its 15 sampled maps"
     )

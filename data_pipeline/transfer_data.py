@@ -42,7 +42,6 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 from tqdm import tqdm
 
@@ -71,9 +70,10 @@ from data_pipeline.generate import (
     render_trials,
 )
 from data_pipeline.ontology import ONTOLOGY_FILE, read_ontology
-from data_pipeline.robot_episodes import KIND_TELEOP
-from vitacphys_jax import contact
-from vitacphys_jax.sim import catalogue, presets, rollout
+from vitacphys_jax.sim import catalogue, presets
+
+# JAX, the MJX lab and the robot generator are imported by the functions that simulate: `--help`
+# needs none of them.
 
 HUMAN_FRAMES = presets.get("default").n_frames  # the human demonstrations' simulated span
 # The simulator's true values: equal for every object of one catalogue seed. (The measured labels
@@ -175,6 +175,11 @@ def clip_teleoperation(robot_dir: Path, out: Path, writer: EpisodeWriter) -> int
 def _human_trials(trials, specs, seed, batch):
     """Simulate human trials (Trial keys) in padded batches, re-drawing those whose onset falls
     outside [PRE, HUMAN_FRAMES - POST] (as the generator does); yields (trial, record, onset)."""
+    import jax
+
+    from vitacphys_jax import contact
+    from vitacphys_jax.sim import rollout
+
     pending = list(trials)
     for _ in range(MAX_ATTEMPTS):
         redraw = []
@@ -245,6 +250,8 @@ def _write_human(out, writer, specs, trials, seed, batch, kind: str, progress: b
 def build(robot_dir, human_dir, out_dir, config: TransferConfig = TransferConfig(),
           progress: bool = True, write_processes: int = 0) -> dict:
     """Write (or resume) the transfer dataset in `out_dir`; returns counts and times."""
+    from data_pipeline.robot_episodes import KIND_TELEOP
+
     robot_dir, human_dir, out = Path(robot_dir), Path(human_dir), Path(out_dir)
     t0 = time.time()
     objects = _check_labels(robot_dir, human_dir)
@@ -291,7 +298,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--h-per-object", type=int, default=TransferConfig.h_per_object)
     parser.add_argument("--aug-per-object", type=int, default=TransferConfig.aug_per_object)
     parser.add_argument("--seed", type=int, default=0, help="catalogue seed of both datasets")
-    parser.add_argument("--quiet", action="store_true")
+    # --no-progress: the experiment scripts' spelling
+    parser.add_argument("--quiet", "--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     try:
         config = TransferConfig(args.h_per_object, args.aug_per_object, args.seed)

@@ -1,9 +1,10 @@
 """Command-line options shared by every experiment script, and the configs they resolve to.
 
 Every script (`heldout.py`, `table2.py`, ...) calls `parse_options(argv, script)` and hands the
-result to `experiments.runner.run_script`. Options a script fixes itself (the protocol of
-`heldout.py`, the ablation of each row of `ablation_modalities.py`) are refused there with a
-message saying so.
+result to `experiments.runner.run_options`. This module imports no JAX, so that `--help` and bad
+options are answered at once (tests/test_cli_help.py). Options a script fixes itself (the
+protocol of `heldout.py`, the ablation of each row of `ablation_modalities.py`) are refused there
+with a message saying so.
 
 `--set model.FIELD=VALUE` / `--set train.FIELD=VALUE` overrides any field of
 `vitacphys_jax.config.ModelConfig` / `TrainConfig` after the preset (values are parsed as JSON,

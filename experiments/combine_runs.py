@@ -30,7 +30,6 @@ from pathlib import Path
 
 from experiments import ablation_losses, ablation_modalities, cross_validation, table2, tables
 from experiments.cli import Options, parse_options
-from experiments.data_prep import DataIdentity
 from experiments.outputs import remove_run, run_config, table_head
 from experiments.reuse import adopt_row, find_finished_row
 from experiments.run_record import (
@@ -40,7 +39,6 @@ from experiments.run_record import (
     write_json,
     write_text,
 )
-from experiments.runner import plan_rows
 
 MULTI_ROW_SCRIPTS = {m.SPEC.name: m for m in (table2, ablation_modalities, ablation_losses)}
 # Options that say where and how long a run went, not what it trained.
@@ -147,6 +145,10 @@ def combine(
                 f"{run}: a run of {config['script']}.py, not of {script}.py (pass runs of other "
                 "scripts with --reuse)"
             )
+    # the training stack (JAX) is needed from here on, not by `--help`
+    from experiments.data_prep import DataIdentity
+    from experiments.runner import plan_rows
+
     first = records[0][1]
     options = _recorded_options(first, module.SPEC, out)
     seeds = first["seeds"]

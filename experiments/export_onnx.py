@@ -22,16 +22,9 @@ import sys
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from vitacphys_jax.batch_spec import random_batch
-from vitacphys_jax.config import model_preset
-from vitacphys_jax.deploy import onnx_export as ox
-from vitacphys_jax.inference import load_predictor, make_predict
-from vitacphys_jax.normalization import StiffnessNormalizer
-from vitacphys_jax.predictor import ViTacPhys
+# JAX, the exporter and onnxruntime are imported by the exports: `--help` needs none of them.
 
 
 def _max_diffs(got: dict, want: dict) -> dict:
@@ -42,6 +35,16 @@ def _max_diffs(got: dict, want: dict) -> dict:
 
 
 def export_predictor(args, out: Path) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from vitacphys_jax.batch_spec import random_batch
+    from vitacphys_jax.config import model_preset
+    from vitacphys_jax.deploy import onnx_export as ox
+    from vitacphys_jax.inference import load_predictor, make_predict
+    from vitacphys_jax.normalization import StiffnessNormalizer
+    from vitacphys_jax.predictor import ViTacPhys
+
     if args.run is not None:
         predictor = load_predictor(args.run, args.seed, row=args.row)
         predict, variables, cfg = predictor.predict, predictor.variables, predictor.model_cfg
@@ -70,6 +73,10 @@ def export_predictor(args, out: Path) -> dict:
 
 
 def export_policy(args, out: Path) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from vitacphys_jax.deploy import onnx_export as ox
     from vitacphys_jax.policy import objective
     from vitacphys_jax.policy.config import policy_preset, policy_train_preset
 

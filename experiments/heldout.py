@@ -15,9 +15,8 @@ from __future__ import annotations
 
 import sys
 
-from experiments.cli import ScriptSpec
+from experiments.cli import ScriptSpec, parse_options
 from experiments.cross_validation import cv_rows
-from experiments.runner import run_script
 from experiments.variants import protocol_rows
 
 SPEC = ScriptSpec(
@@ -34,7 +33,11 @@ def rows(options):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_script(SPEC, rows, argv)
+    options = parse_options(argv, SPEC)
+    # the training stack (JAX) loads once the options parse: `--help` needs none of it
+    from experiments.runner import run_options
+
+    return run_options(SPEC, rows, options)
 
 
 if __name__ == "__main__":

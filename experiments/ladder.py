@@ -17,10 +17,9 @@ from __future__ import annotations
 
 import sys
 
-from experiments.cli import ScriptSpec
+from experiments.cli import ScriptSpec, parse_options
 from experiments.cross_validation import cv_rows
 from experiments.ladder_table import ladder_markdown
-from experiments.runner import run_script
 from experiments.variants import LADDER_ROWS, select_rows
 
 SPEC = ScriptSpec(
@@ -57,7 +56,11 @@ def probe(options, data, seeds) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_script(SPEC, rows, argv, extras=probe, report=ladder_markdown)
+    options = parse_options(argv, SPEC)
+    # the training stack (JAX) loads once the options parse: `--help` needs none of it
+    from experiments.runner import run_options
+
+    return run_options(SPEC, rows, options, extras=probe, report=ladder_markdown)
 
 
 if __name__ == "__main__":

@@ -26,15 +26,14 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from data_pipeline.dataset_format import read_objects_table
 from data_pipeline.episode_file import read_episode
 from data_pipeline.ontology import read_ontology
-from vitacphys_jax.deploy import predictor_stream as ps
-from vitacphys_jax.inference import load_predictor
 from vitacphys_jax.ontology import CLASS_NAMES
+
+# JAX and the streaming predictor are imported where they run: `--help` needs neither.
 
 FPS = 30.0
 
@@ -70,6 +69,8 @@ def episode_labels(dataset_dir: Path, attrs: dict, ontology) -> dict:
 
 def text_prior(args, dataset_dir: Path, episode_id: str, model_cfg, run_dir: Path):
     if args.no_text or not model_cfg.uses_text:
+        from vitacphys_jax.deploy import predictor_stream as ps
+
         return ps.no_text(model_cfg.text_dim)
     from data_pipeline.text_cache import ensure_text_features
 
@@ -136,6 +137,11 @@ def plot(path: Path, frames: list[dict], labels: dict) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    import jax
+
+    from vitacphys_jax.deploy import predictor_stream as ps
+    from vitacphys_jax.inference import load_predictor
+
     dataset_dir = args.episode.resolve().parent.parent
     episode = read_episode(args.episode, fields=("rgb", "tactile", "timestamps"))
     attrs = episode["attrs"]

@@ -1,7 +1,8 @@
 """Run an experiment script: data, every row's training and evaluation, outputs, printed table.
 
-`run_script(spec, rows_for, argv)` is what each script's `main(argv)` calls. Per run folder
-(`--out`, default runs/<script>):
+Each script's `main(argv)` parses its options (`cli.parse_options`) and calls
+`run_options(spec, rows_for, options)`; `run_script(spec, rows_for, argv)` does both. Per run
+folder (`--out`, default runs/<script>):
 
     config.json                 command, options, dataset (path, manifest sha256), seeds, every
                                 row's configs and fingerprint, versions, device, source revision
@@ -357,7 +358,18 @@ def run_script(
     extras: computed once every row has finished, its entries join results.json (the ladder's
     probe of the same splits); report: a text printed after the table, from results.json.
     """
-    options = parse_options(argv, spec)
+    return run_options(spec, rows_for, parse_options(argv, spec), extras, report)
+
+
+def run_options(
+    spec: ScriptSpec,
+    rows_for: Callable[[Options], tuple[Variant, ...]],
+    options: Options,
+    extras: Callable[[Options, PreparedData, list[int]], dict] | None = None,
+    report: Callable[[dict], str] | None = None,
+) -> int:
+    """`run_script` with its options already parsed (`cli.parse_options`, which needs no JAX:
+    the scripts parse first, so that `--help` and bad options answer before this module loads)."""
     spec = cross_validation.script_spec(spec, options.cv_folds)
     timer = PhaseTimer()
     deadline = None if options.time_budget_s is None else timer.start + options.time_budget_s

@@ -18,8 +18,7 @@ from __future__ import annotations
 
 import sys
 
-from experiments.cli import ScriptSpec
-from experiments.runner import run_script
+from experiments.cli import ScriptSpec, parse_options
 from experiments.variants import TABLE5_ROWS, select_rows
 
 SPEC = ScriptSpec(
@@ -37,7 +36,11 @@ def rows(options):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_script(SPEC, rows, argv)
+    options = parse_options(argv, SPEC)
+    # the training stack (JAX) loads once the options parse: `--help` needs none of it
+    from experiments.runner import run_options
+
+    return run_options(SPEC, rows, options)
 
 
 if __name__ == "__main__":

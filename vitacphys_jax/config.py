@@ -55,6 +55,9 @@ LR_SCHEDULES = ("constant", "cosine")
 # lowest loss on the split's validation objects (vitacphys_jax.model_selection).
 MODEL_SELECTIONS = ("last", "val_loss")
 RGB_AUGMENTS = ("none", "colour")  # vitacphys_jax.augment
+# Forms of the ResNet's ReLU and max pool (vitacphys_jax.encoders.relu_max_pool), kept here so
+# that the stem benchmark's command line lists them without importing JAX.
+POOL_FORMS = ("reduce_window", "slices", "blocks")
 
 # Streams removed by each ablation; a removed stream is never built, so its parameters do not exist.
 _REMOVED_STREAMS = {

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from vitacphys_jax import batch_norm, pooling
+from vitacphys_jax.config import POOL_FORMS
 
 
 class BasicBlock(nn.Module):
@@ -99,9 +100,6 @@ def max_pool_3x3_s2(x_NxHxWxC: jax.Array) -> jax.Array:
             part = x[:, di : di + 2 * ho - 1 : 2, dj : dj + 2 * wo - 1 : 2]
             out = part if out is None else jnp.maximum(out, part)
     return out
-
-
-POOL_FORMS = ("reduce_window", "slices", "blocks")
 
 
 def relu_max_pool(x_NxHxWxC: jax.Array, form: str) -> jax.Array:

@@ -17,8 +17,10 @@ import dataclasses
 import hashlib
 import json
 
-import cv2
 import numpy as np
+
+# OpenCV is imported by the two functions that call it: the flow cache's command line and the
+# configs here (DEFAULT_FLOW, read by the dataset tools) need no OpenCV.
 
 # Part of the flow cache's key: bump it when the computation below changes.
 FLOW_CACHE_VERSION = 1
@@ -71,6 +73,8 @@ DEFAULT_FLOW = FlowConfig()
 
 def farneback(prev_HW: np.ndarray, next_HW: np.ndarray, params: FarnebackParams) -> np.ndarray:
     """`(H, W, 2)` float32 flow from one uint8 gray image to the next."""
+    import cv2
+
     return cv2.calcOpticalFlowFarneback(
         prev_HW,
         next_HW,
@@ -87,6 +91,8 @@ def farneback(prev_HW: np.ndarray, next_HW: np.ndarray, params: FarnebackParams)
 
 def to_gray(rgb_HW3: np.ndarray) -> np.ndarray:
     """`(H, W)` uint8 gray image of an `(H, W, 3)` uint8 RGB frame (OpenCV's weights)."""
+    import cv2
+
     return cv2.cvtColor(np.ascontiguousarray(rgb_HW3), cv2.COLOR_RGB2GRAY)
 
 

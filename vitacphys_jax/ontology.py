@@ -11,11 +11,10 @@ quantile bins for the policy's property token.
 from __future__ import annotations
 
 import dataclasses
+import sys
 from itertools import pairwise
 from typing import Any
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 N_CLASSES = 3
@@ -79,7 +78,13 @@ def classify(values, boundaries):
     Returns:
       int32 classes of the same shape, in the array library of `values`.
     """
-    xp = jnp if isinstance(values, jax.Array) else np
+    # JAX is looked up, not imported: the dataset tools read ontologies without the JAX stack,
+    # and a JAX array (or tracer) exists only once JAX is imported.
+    jax = sys.modules.get("jax")
+    if jax is not None and isinstance(values, jax.Array):
+        import jax.numpy as xp
+    else:
+        xp = np
     v = xp.asarray(values)
     b = xp.asarray(boundaries, dtype=v.dtype if xp.issubdtype(v.dtype, xp.floating) else None)
     b_xK = b.reshape((1,) * v.ndim + (-1,))
