@@ -40,7 +40,10 @@ class Recording:
 def tiny_predictor():
     cfg = model_preset("tiny")
     batch = random_batch(0, cfg, 1)
-    v = ViTacPhys(cfg).init(jax.random.key(0), {k: batch[k] for k in required_input_keys(cfg)})
+    # Initialised in one compiled program: op by op, the initialisers' hundreds of small
+    # programs cost about as much compile time as the loop itself.
+    init = jax.jit(ViTacPhys(cfg).init)
+    v = init(jax.random.key(0), {k: batch[k] for k in required_input_keys(cfg)})
     variables = {
         "params": v["params"],
         "batch_stats": v["batch_stats"],
@@ -56,7 +59,9 @@ def tiny_policy():
         "proprio": jnp.zeros((1, 6)),
         "props": jnp.zeros((1, 4), jnp.int32),
     }
-    st = objective.create_state(jax.random.key(1), cfg, policy_train_preset("tiny"), example)
+    st = jax.jit(objective.create_state, static_argnums=(1, 2))(
+        jax.random.key(1), cfg, policy_train_preset("tiny"), example
+    )
     ones = jnp.ones(6)
     # Actions near 0 rad (a small spread around it): that pose already pinches the test objects,
     # so the pads press and the stream has contact frames to vote on.

@@ -97,9 +97,10 @@ def test_vmapped_pair_flow_gives_the_host_the_batch_and_skips_rows():
         return ps.pair_flow(a, b, x, y, n, CONFIG.flow, host=counting)
 
     needed = np.array([True, False, True])
-    # Compiled afresh: the suite's persistent compilation cache (shared by its workers) may hold
-    # the same program with another process's callback, whose registry slot here is not
-    # `counting` (the flows would still be right, the count not).
+    # Compiled afresh, so that the count is of this compilation's calls whatever the JAX release
+    # does with programs that hold host callbacks in the suite's shared persistent cache (0.10
+    # writes none; tests/test_compile_cache_callbacks.py checks that a process never runs
+    # another's callback).
     cached = jax.config.jax_enable_compilation_cache
     jax.config.update("jax_enable_compilation_cache", False)
     try:
