@@ -51,8 +51,10 @@ def generate_optimised(out, **options) -> dict:
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim_tiny")
-    # The main job's path on the CPU: a worker simulates while this process measures.
-    return out, generate_optimised(out, write_processes=0, measure_alongside=True)
+    # One process: the pinches and the episodes run one compiled rollout (compiling it twice, in
+    # two processes at once, cost the loaded 2-core suite about 80 s of CPU). The main job's
+    # worker path is the resume test's.
+    return out, generate_optimised(out, write_processes=0)
 
 
 def test_summary_and_counts(tiny):
@@ -117,11 +119,12 @@ def test_resume_rewrites_only_missing_episodes_identically(tiny):
     kept_mtime = episode_path(out, kept).stat().st_mtime_ns
     for e in victims:
         episode_path(out, e).unlink()
-    # The fixture simulated in a worker process and wrote inline. This rewrite simulates in this
-    # process with 2 writer processes, so it also checks that the two paths write the same files
-    # (for several simulating processes at paper scale, where the batches spread over the
+    # The fixture simulated in its own process and wrote inline. This rewrite takes the main job's
+    # path (a worker process simulates, loading the programs from the dataset's compilation
+    # cache, and 2 writer processes write), so it also checks that the two paths write the same
+    # files (for several simulating processes at paper scale, where the batches spread over the
     # workers, BENCHMARKS.md compares the datasets' content digests).
-    summary = generate_optimised(out, write_figs=False, write_processes=2)
+    summary = generate_optimised(out, write_figs=False, write_processes=2, measure_alongside=True)
     assert summary["measurements_reused"] and summary["sim_processes"] == 1
     assert summary["written"] == 2 and summary["skipped"] == len(ids) - 2
     assert summary["unplaced"] == 0 and list_episode_ids(out) == ids
