@@ -340,14 +340,34 @@ def summary_choice(runs: list[tuple[Path, dict]]) -> dict:
     return chosen
 
 
+# The options of experiments/heldout.py that change what is trained or tested; the main job
+# (`make heldout`) leaves them all at their defaults.
+_MAIN_JOB_DEFAULTS = {
+    "seeds": 3, "first_seed": 0, "epochs": None, "windows_per_episode": None, "batch_size": None,
+    "val_windows_per_episode": None, "learning_rate": None, "ablation": None, "loss": None,
+    "weighting": None, "ood": "exclude", "overrides": [], "describer": "scene", "encoder": None,
+    "cv_folds": None,
+}  # fmt: skip
+
+
+def _is_main_job(run_dir: Path, results: dict) -> bool:
+    if not (
+        results["script"] == "heldout"
+        and results["preset"] == "cpu"
+        and results["dataset"]["kind"] == "sim-default"
+    ):
+        return False
+    options = read_json(run_dir / "config.json").get("options", {})
+    return all(options.get(k, v) == v for k, v in _MAIN_JOB_DEFAULTS.items())
+
+
 def main_job(runs: list[tuple[Path, dict]]):
-    """(run dir, results, row) of the latest main job (`make heldout`), or None."""
+    """(run dir, results, row) of the latest main job (`make heldout`: the held-out script on the
+    default dataset with the `cpu` preset and no option that changes the recipe), or None."""
     found = [
         (res["finished"], d, res, r)
         for d, res in runs
-        if res["script"] == "heldout"
-        and res["preset"] == "cpu"
-        and res["dataset"]["kind"] == "sim-default"
+        if _is_main_job(d, res)
         for r in _paper_rows(res, "Table II", paper_reference.TABLE_II["held_out_object"].label)
     ]
     return max(found, key=lambda f: f[0])[1:] if found else None

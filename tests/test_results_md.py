@@ -122,3 +122,25 @@ def test_the_notes_type_no_decimal_number_by_hand():
     text = (ROOT / "docs/results_notes.md").read_text()
     prose = re.sub(r"`[^`]*`", "", re.sub(r"\{\{[^{}]*\}\}", "", text))
     assert re.findall(r"\d+\.\d+", prose) == []
+
+
+def test_the_main_job_is_the_default_recipe_not_a_later_variant(tmp_path):
+    """A later held-out run on the default dataset that changes the recipe (here every window of
+    every episode per epoch) is not the main job that the headline reports."""
+    import shutil
+
+    main = tmp_path / "heldout"
+    shutil.copytree(ROOT / "results" / "heldout", main)
+    variant = tmp_path / "heldout-allw"
+    shutil.copytree(main, variant)
+    results = json.loads((variant / "results.json").read_text())
+    results["finished"] = "2099-01-01T00:00:00+00:00"
+    (variant / "results.json").write_text(json.dumps(results))
+    config = json.loads((variant / "config.json").read_text())
+    config["options"]["windows_per_episode"] = 0
+    (variant / "config.json").write_text(json.dumps(config))
+    runs = [(d, json.loads((d / "results.json").read_text())) for d in (main, variant)]
+    assert results_md.main_job(runs)[0] == main
+    config["options"]["windows_per_episode"] = None  # the same recipe, finished later: it is
+    (variant / "config.json").write_text(json.dumps(config))
+    assert results_md.main_job(runs)[0] == variant
