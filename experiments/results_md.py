@@ -341,13 +341,12 @@ def summary_choice(runs: list[tuple[Path, dict]]) -> dict:
 
 
 # The options of experiments/heldout.py that change what is trained or tested; the main job
-# (`make heldout`) leaves them all at their defaults.
-_MAIN_JOB_DEFAULTS = {
-    "seeds": 3, "first_seed": 0, "epochs": None, "windows_per_episode": None, "batch_size": None,
-    "val_windows_per_episode": None, "learning_rate": None, "ablation": None, "loss": None,
-    "weighting": None, "ood": "exclude", "overrides": [], "describer": "scene", "encoder": None,
-    "cv_folds": None,
-}  # fmt: skip
+# (`make heldout`) leaves them all at the script's defaults.
+_RECIPE_OPTIONS = (
+    "seeds", "first_seed", "epochs", "windows_per_episode", "batch_size",
+    "val_windows_per_episode", "learning_rate", "ablation", "loss", "weighting", "ood",
+    "overrides", "describer", "encoder", "cv_folds",
+)  # fmt: skip
 
 
 def _is_main_job(run_dir: Path, results: dict) -> bool:
@@ -357,8 +356,11 @@ def _is_main_job(run_dir: Path, results: dict) -> bool:
         and results["dataset"]["kind"] == "sim-default"
     ):
         return False
+    from experiments import cli, heldout
+
+    defaults = vars(cli.build_parser(heldout.SPEC).parse_args([]))
     options = read_json(run_dir / "config.json").get("options", {})
-    return all(options.get(k, v) == v for k, v in _MAIN_JOB_DEFAULTS.items())
+    return all(options.get(k, defaults[k]) == defaults[k] for k in _RECIPE_OPTIONS)
 
 
 def main_job(runs: list[tuple[Path, dict]]):

@@ -4,6 +4,7 @@ committed run records (results/), not text typed by hand."""
 import json
 import re
 import shlex
+import shutil
 import statistics
 from pathlib import Path
 
@@ -127,8 +128,6 @@ def test_the_notes_type_no_decimal_number_by_hand():
 def test_the_main_job_is_the_default_recipe_not_a_later_variant(tmp_path):
     """A later held-out run on the default dataset that changes the recipe (here every window of
     every episode per epoch) is not the main job that the headline reports."""
-    import shutil
-
     main = tmp_path / "heldout"
     shutil.copytree(ROOT / "results" / "heldout", main)
     variant = tmp_path / "heldout-allw"
