@@ -7,15 +7,12 @@ that run MJX carry the `mjx` marker and run with promotion allowed.
 
 import os
 
+import fast_compile
+
 # Tests run on the CPU even where a GPU is visible; keep XLA from grabbing all host threads twice.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-# Test programs are tiny and compiled once, so XLA's CPU compile time (mostly LLVM optimisation)
-# dominates the suite; skipping the backend optimisation halves it and does not change results
-# beyond float rounding.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
-    ).strip()
+# Compile-time settings for the suite's tiny programs (tests/fast_compile.py says why).
+os.environ["XLA_FLAGS"] = fast_compile.with_flags(os.environ.get("XLA_FLAGS", ""))
 
 import tempfile
 

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 
+import fast_compile
 import numpy as np
 import pytest
 from scipy import stats
@@ -26,19 +27,16 @@ pytestmark = [pytest.mark.mjx, pytest.mark.slow]
 
 
 def generate_optimised(out, **options) -> dict:
-    """`generate.generate(out, "tiny", 0, ...)` in a fresh process with XLA's backend optimisation.
+    """`generate.generate(out, "tiny", 0, ...)` in a fresh process with XLA's default settings.
 
-    The suite compiles with it off (conftest.py): its programs are small and compile-bound. The
+    The suite compiles with cheaper settings (tests/fast_compile.py): its programs are small and
+    compile-bound; the dataset must be what a user's generator writes. The
     simulation's programs are the exception, run time dominates them: on 2 cores the tiny preset
     takes about 96 s optimised against 180 s unoptimised. Every generation of one dataset goes
     through here, with the dataset's compilation cache: the rewrite loads the programs that wrote
     the episodes instead of compiling them again.
     """
-    flags = os.environ.get("XLA_FLAGS", "").split()
-    env = dict(
-        os.environ,
-        XLA_FLAGS=" ".join(f for f in flags if "xla_backend_optimization_level" not in f),
-    )
+    env = dict(os.environ, XLA_FLAGS=fast_compile.without(os.environ.get("XLA_FLAGS", "")))
     call = f"generate.generate({str(out)!r}, 'tiny', 0, progress=False, **{options!r})"
     code = f"import json; from data_pipeline import generate; print(json.dumps({call}))"
     proc = subprocess.run(

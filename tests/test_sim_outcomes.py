@@ -269,7 +269,14 @@ def test_robot_operator_is_the_demonstrator_with_other_values():
 def test_closed_loop_replaying_the_teleoperator_reproduces_its_trials(robot_trials):
     """The closed loop's environment wiring (reset from the trial key, one step per frame, the
     evaluator) against the teleoperation rollout: replaying the recorded actions as a controller
-    gives the same pad forces and the same clean / over-force / failure verdicts."""
+    gives the same pad forces and the same clean / over-force / failure verdicts.
+
+    The two are different XLA programs, so their float rounding may differ with the compiler's
+    settings (the suite's, tests/fast_compile.py, or another CPU's), and contact amplifies it:
+    held grasps then agree to a few hundredths of a newton (0.035 N at most, measured), a slipping
+    one (the failed trial) not at all after it starts to slip. Before contact the trajectories
+    agree to float precision. Replaying the actions a frame late fails both checks: the first
+    contact frame moves by 0.014 N, held forces by 1.7 to 2.4 N."""
     from vitacphys_jax.policy import closed_loop
     from vitacphys_jax.sim import world
     from vitacphys_jax.sim.rollout import StaticAxes, episodes_from_specs
@@ -292,6 +299,18 @@ def test_closed_loop_replaying_the_teleoperator_reproduces_its_trials(robot_tria
         jnp.zeros((b, 3), jnp.int32), states, None,
     )
     out = jax.tree.map(np.asarray, out)
-    assert out["summary"]["outcome"].tolist() == rec["outcome/outcome"][:, -1].tolist()
-    np.testing.assert_allclose(out["frames"]["pad_force"], rec["pad_force"], atol=1e-4)
-    np.testing.assert_allclose(out["summary"]["gbar_n"], rec["outcome/gbar_n"][:, -1], rtol=1e-5)
+    verdicts = rec["outcome/outcome"][:, -1]
+    assert out["summary"]["outcome"].tolist() == verdicts.tolist()
+    force, reference = out["frames"]["pad_force"], rec["pad_force"]
+    touched = (reference.sum(axis=2) > 0).any(axis=0)
+    first_contact = int(np.argmax(touched))
+    assert first_contact > 0
+    np.testing.assert_allclose(
+        force[:, : first_contact + 1], reference[:, : first_contact + 1], atol=1e-4
+    )
+    held = verdicts != outcomes.FAILURE
+    assert held.sum() == 3
+    np.testing.assert_allclose(force[held], reference[held], atol=0.2)
+    np.testing.assert_allclose(
+        out["summary"]["gbar_n"][held], rec["outcome/gbar_n"][held, -1], rtol=2e-3
+    )

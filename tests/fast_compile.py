@@ -1,0 +1,30 @@
+"""XLA settings that make the suite's CPU compiles cheaper (tests/conftest.py sets them).
+
+Test programs are tiny and compiled once, so XLA's CPU compile time dominates the suite (half of
+its CPU time, most of it in the MJX rollouts and the training steps). Each setting trades run time
+of the compiled program, which the tests barely spend, for compile time, and changes results by
+float rounding only: no LLVM optimisation; the loop emitters instead of the newer fusion emitters
+and no expensive LLVM passes (together about a third less compile time for an MJX rollout or a
+tiny training step on 2 cores); and the plain instead of the concurrency-optimised HLO scheduler
+(a few seconds less per MJX rollout). Code whose output must equal what users get (the dataset
+generator) runs in a process without them (`without`).
+"""
+
+FLAGS = {
+    "xla_backend_optimization_level": "0",
+    "xla_cpu_use_fusion_emitters": "false",
+    "xla_llvm_disable_expensive_passes": "true",
+    "xla_cpu_enable_concurrency_optimized_scheduler": "false",
+}
+
+
+def with_flags(xla_flags: str) -> str:
+    """XLA_FLAGS plus each setting it does not already name."""
+    return " ".join(
+        [xla_flags] + [f"--{k}={v}" for k, v in FLAGS.items() if k not in xla_flags]
+    ).strip()
+
+
+def without(xla_flags: str) -> str:
+    """XLA_FLAGS without any of these settings (XLA's defaults for them)."""
+    return " ".join(f for f in xla_flags.split() if f.lstrip("-").split("=")[0] not in FLAGS)
