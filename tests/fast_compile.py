@@ -6,8 +6,7 @@ of the compiled program, which the tests barely spend, for compile time, and cha
 float rounding only: no LLVM optimisation; the loop emitters instead of the newer fusion emitters
 and no expensive LLVM passes (together about a third less compile time for an MJX rollout or a
 tiny training step on 2 cores); and the plain instead of the concurrency-optimised HLO scheduler
-(a few seconds less per MJX rollout). Code whose output must equal what users get (the dataset
-generator) runs in a process without them (`without`).
+(a few seconds less per MJX rollout).
 """
 
 FLAGS = {
@@ -24,7 +23,3 @@ def with_flags(xla_flags: str) -> str:
         [xla_flags] + [f"--{k}={v}" for k, v in FLAGS.items() if k not in xla_flags]
     ).strip()
 
-
-def without(xla_flags: str) -> str:
-    """XLA_FLAGS without any of these settings (XLA's defaults for them)."""
-    return " ".join(f for f in xla_flags.split() if f.lstrip("-").split("=")[0] not in FLAGS)

@@ -6,7 +6,6 @@ import os
 import subprocess
 import sys
 
-import fast_compile
 import numpy as np
 import pytest
 from scipy import stats
@@ -27,16 +26,22 @@ pytestmark = [pytest.mark.mjx, pytest.mark.slow]
 
 
 def generate_optimised(out, **options) -> dict:
-    """`generate.generate(out, "tiny", 0, ...)` in a fresh process with XLA's default settings.
+    """`generate.generate(out, "tiny", 0, ...)` in a fresh process with XLA's backend optimisation.
 
-    The suite compiles with cheaper settings (tests/fast_compile.py): its programs are small and
-    compile-bound; the dataset must be what a user's generator writes. The
-    simulation's programs are the exception, run time dominates them: on 2 cores the tiny preset
-    takes about 96 s optimised against 180 s unoptimised. Every generation of one dataset goes
-    through here, with the dataset's compilation cache: the rewrite loads the programs that wrote
-    the episodes instead of compiling them again.
+    The suite compiles with it off (tests/fast_compile.py): its programs are small and
+    compile-bound. The simulation's programs are the exception, run time dominates them: on 2
+    cores the tiny preset takes about 96 s optimised against 180 s unoptimised. The suite's other
+    settings stay (the tiny preset in 107 s of CPU against 144 s with XLA's defaults; they change
+    the data by float rounding, as another CPU does: touch 0.676 against majority 0.522 and
+    looks 0.474, stiffness r 0.81, against 0.683 / 0.522 / 0.474 / 0.83). Every generation of
+    one dataset goes through here, with the dataset's compilation cache: the rewrite loads the
+    programs that wrote the episodes instead of compiling them again.
     """
-    env = dict(os.environ, XLA_FLAGS=fast_compile.without(os.environ.get("XLA_FLAGS", "")))
+    flags = os.environ.get("XLA_FLAGS", "").split()
+    env = dict(
+        os.environ,
+        XLA_FLAGS=" ".join(f for f in flags if "xla_backend_optimization_level" not in f),
+    )
     call = f"generate.generate({str(out)!r}, 'tiny', 0, progress=False, **{options!r})"
     code = f"import json; from data_pipeline import generate; print(json.dumps({call}))"
     proc = subprocess.run(
