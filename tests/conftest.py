@@ -38,3 +38,17 @@ def _rank_promotion(request):
     mode = "allow" if request.node.get_closest_marker("mjx") else "raise"
     with jax.numpy_rank_promotion(mode):
         yield
+
+
+# `make test` distributes by group (`--dist loadgroup`) and every file is its own group, as with
+# `--dist loadfile`, except files that compile the same expensive program: they share a worker,
+# so the second one finds the program in its process's compile cache (the persistent cache saves
+# the compile, not the trace). Both robot files run the teleoperation rollout of the robot-tiny
+# preset (4 trials, a 1-s hold).
+_SAME_WORKER = {"test_sim_outcomes.py": "test_robot_data.py"}
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        name = item.path.name
+        item.add_marker(pytest.mark.xdist_group(_SAME_WORKER.get(name, name)))
