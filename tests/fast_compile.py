@@ -9,6 +9,10 @@ tiny training step on 2 cores); and the plain instead of the concurrency-optimis
 (a few seconds less per MJX rollout).
 """
 
+import os
+import subprocess
+import sys
+
 FLAGS = {
     "xla_backend_optimization_level": "0",
     "xla_cpu_use_fusion_emitters": "false",
@@ -17,9 +21,23 @@ FLAGS = {
 }
 
 
-def with_flags(xla_flags: str) -> str:
-    """XLA_FLAGS plus each setting it does not already name."""
-    return " ".join(
-        [xla_flags] + [f"--{k}={v}" for k, v in FLAGS.items() if k not in xla_flags]
-    ).strip()
+def accepted(xla_flags: str) -> bool:
+    """Whether this install's XLA starts with these flags (it aborts on a name it does not know,
+    and a newer XLA may drop a setting, such as the loop emitters, that only tunes compile time)."""
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=xla_flags)
+    code = "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, check=False)
+    return proc.returncode == 0
 
+
+def with_flags(xla_flags: str) -> str:
+    """XLA_FLAGS plus each setting it does not already name and this XLA accepts.
+
+    One probe process (about 2 s) in pytest's main process; its xdist workers inherit the result
+    in XLA_FLAGS and add nothing."""
+    missing = [f"--{k}={v}" for k, v in FLAGS.items() if k not in xla_flags]
+    if not missing:
+        return xla_flags
+    if not accepted(" ".join([xla_flags, *missing])):
+        missing = [f for f in missing if accepted(f"{xla_flags} {f}")]
+    return " ".join([xla_flags, *missing]).strip()
