@@ -1,12 +1,13 @@
 """What XLA's CPU compile settings cost the test suite: two of its typical programs compiled under
 each setting, each in a fresh process (no compilation cache).
 
-Programs: `rollout` (an MJX rollout of the simulated person, 4 catalogue objects, 20 frames, as
-the simulation tests run it) and `train_step` (the tiny predictor's training step, 3 seeds
-vmapped, one step). Settings: `level0` (XLA's backend optimisation off, the suite's setting until
-2026-12-24), `suite` (tests/fast_compile.py, what the suite uses now) and `default` (XLA's own).
-Per run: XLA compile seconds, tracing seconds, the process's CPU seconds and its wall time, and
-a checksum of the result (the settings change it by float rounding only).
+Programs: `rollout` (an MJX rollout of the simulated person, 4 catalogue objects, 20 frames, as the
+simulation tests run it) and `train_step` (the tiny predictor's training step, 3 seeds vmapped, one
+step on a random batch, as benchmarks/train_step.py builds it). Settings: `level0` (XLA's backend
+optimisation off, the suite's setting until 2026-12-24), `suite` (tests/fast_compile.py, what the
+suite uses now) and `default` (XLA's own). Per run: XLA compile seconds, tracing seconds, the
+process's CPU seconds and its wall time, and a checksum of the result (the settings change it by
+float rounding only).
 
     python benchmarks/compile_settings.py [--programs rollout,train_step]
         [--settings level0,suite,default] [--repeats 2]
@@ -34,11 +35,9 @@ def suite_flags() -> dict[str, str]:
 
 
 def settings() -> dict[str, dict[str, str]]:
-    return {
-        "level0": {"xla_backend_optimization_level": "0"},
-        "suite": suite_flags(),
-        "default": {},
-    }
+    suite = suite_flags()
+    level0 = "xla_backend_optimization_level"
+    return {"level0": {level0: suite[level0]}, "suite": suite, "default": {}}
 
 
 def _measure(program: str) -> dict:
@@ -62,27 +61,10 @@ def _measure(program: str) -> dict:
         rec = rollout.simulate("human", specs, ["vertical"] * len(specs), keys, 20)
         checksum = float(np.asarray(rec["pad_force"], np.float64).sum())
     elif program == "train_step":
-        import jax.numpy as jnp
+        from train_step import setup  # the train-step benchmark's own random-batch step
 
-        from vitacphys_jax import train
-        from vitacphys_jax.batch_spec import random_batch
-        from vitacphys_jax.config import model_preset, train_preset
-        from vitacphys_jax.normalization import StiffnessNormalizer
-
-        model, train_cfg, seeds, batch = model_preset("tiny"), train_preset("tiny"), 3, 4
-        norms = StiffnessNormalizer(jnp.zeros(seeds), jnp.ones(seeds))
-        states = train.init_train_states(
-            model, train_cfg, jax.random.split(jax.random.key(0), seeds), norms
-        )
-
-        def gather(dataset, episode_SB, t_SB):
-            return dict(jax.tree.map(lambda x: x[episode_SB], dataset), t=t_SB)
-
-        step = train.make_train_step(
-            model, train_cfg, num_seeds=seeds, gather=gather, seed_loop="vmap"
-        )
-        index = jnp.zeros((seeds, batch), jnp.int32)
-        _, metrics = step(states, random_batch(7, model, 10), index, index)
+        step, states, batch = setup("tiny", 3, "float32", 4, {}, seed_loop="vmap")
+        _, metrics = step(states, batch)
         checksum = float(np.asarray(metrics["loss"], np.float64).sum())
     else:
         raise SystemExit(f"unknown program {program!r}: expected rollout or train_step")
