@@ -37,6 +37,8 @@ over seeds, so that a probe's row sits beside the model's row of the same protoc
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 from pathlib import Path
 
@@ -375,6 +377,31 @@ def probe(dataset_dir: str | Path, folds: int = 5, windows: bool = False) -> dic
     return result
 
 
+def _finite(x: float) -> float | None:
+    """JSON has no NaN: a metric that does not apply (the baseline's r) is null."""
+    return None if math.isnan(x) else float(x)
+
+
+_SPLIT_COLUMNS = ("mass_acc", "friction_acc", "stiffness_pearson_r", "stiffness_mape")
+
+
+def format_split_table(r: dict, protocol: str, seeds: tuple[int, ...], unit: str) -> str:
+    """`split_probe`'s result as the printed table: one row per feature set, mean +- std per
+    column. Cells are separated by a space even where a number overflows its width (a
+    look-based MAPE can reach 1e12), so that the printout stays readable and splittable."""
+    lines = [
+        f"{protocol} splits, seeds {list(seeds)}, one row per {unit[:-1]}; mean +- std",
+        f"{'features':11s}" + "".join(f" {c:>24s}" for c in _SPLIT_COLUMNS),
+    ]
+    for name, m in r.items():
+        cells = (
+            f" {m[c][0]:>15.3f} +- {m[c][1]:<5.3f}" if np.isfinite(m[c][0]) else f" {'-':>24s}"
+            for c in _SPLIT_COLUMNS
+        )
+        lines.append(f"{name:11s}" + "".join(cells))
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=(
@@ -394,22 +421,28 @@ def main(argv: list[str] | None = None) -> int:
         help="score on this protocol's splits (one per --seeds) instead of object-grouped folds",
     )
     parser.add_argument("--seeds", default="0,1,2", help="split seeds for --split")
+    parser.add_argument(
+        "--json", default=None, help="with --split: also write the table to this JSON file"
+    )
     args = parser.parse_args(argv)
     if args.split:
         seeds = tuple(int(x) for x in args.seeds.split(","))
         if len(seeds) < 2:
             parser.error("--split needs at least two --seeds (mean and std over seeds)")
         r = split_probe(args.dataset, args.split, seeds, args.windows)
-        unit = "windows" if args.windows else "episodes"
-        print(f"{args.split} splits, seeds {list(seeds)}, one row per {unit[:-1]}; mean +- std")
-        cols = ("mass_acc", "friction_acc", "stiffness_pearson_r", "stiffness_mape")
-        print(f"{'features':11s}" + "".join(f"{c:>24s}" for c in cols))
-        for name, m in r.items():
-            cells = (
-                f"{m[c][0]:>15.3f} +- {m[c][1]:<5.3f}" if np.isfinite(m[c][0]) else f"{'-':>24s}"
-                for c in cols
-            )
-            print(f"{name:11s}" + "".join(cells))
+        print(format_split_table(r, args.split, seeds, "windows" if args.windows else "episodes"))
+        if args.json:
+            out = {
+                "dataset": Path(args.dataset).name,
+                "protocol": args.split,
+                "seeds": list(seeds),
+                "unit": "window" if args.windows else "episode",
+                "features": {
+                    name: {c: {"mean": _finite(v[0]), "std": _finite(v[1])} for c, v in m.items()}
+                    for name, m in r.items()
+                },
+            }
+            Path(args.json).write_text(json.dumps(out, indent=1, allow_nan=True) + "\n")
         return 0
     r = probe(args.dataset, args.folds, args.windows)
     unit = "windows" if args.windows else "episodes"

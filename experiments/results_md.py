@@ -2,14 +2,14 @@
 
     python -m experiments.results_md runs/heldout runs/table2 ... [--out RESULTS.md] [--archive DIR]
 
-The file reads top down: a summary of every paper table, each row from the largest-scale, latest
-run that has it (ours beside the paper's); the paper's findings, checked; the notes (`--notes`);
-then per finished run its table (paper layout), the command, the device (card, or CPU model and
-cores), the preset, seeds and epochs, the wall time and the dataset; last, an archive of the
-superseded runs (a later run of the same script, preset and rows finished after them, and no
-summary row comes from them). The paper's findings are each checked against every comparable
-pair of our rows of every run given, archived or not (experiments.findings): the verdict is
-computed, never typed; for pairs of rows of the object-level cross-validation with the paired
+The file reads top down: a summary of every paper table, each row from the largest-scale run that
+has it, then the one of more seeds, then the latest (ours beside the paper's); the paper's findings,
+checked; the notes (`--notes`); then per finished run its table (paper layout), the command, the
+device (card, or CPU model and cores), the preset, seeds and epochs, the wall time and the dataset;
+last, an archive of the superseded runs (a later run of the same script, preset and rows finished
+after them, and no summary row comes from them). The paper's findings are each checked against every
+comparable pair of our rows of every run given, archived or not (experiments.findings): the verdict
+is computed, never typed; for pairs of rows of the object-level cross-validation with the paired
 per-object difference and its interval (experiments.paired, from the rows' metrics_seed*.json).
 Unfinished runs are listed as such with no numbers.
 
@@ -304,10 +304,13 @@ HEADLINE_COLUMNS = (
 )  # fmt: skip
 
 
-def _scale(results: dict) -> tuple:
+def _scale(results: dict, row: dict) -> tuple:
+    # seeds before recency: a later run of fewer seeds (a variant tried on one GPU session's
+    # time) does not replace a row measured on more
     return (
         _PRESET_SCALE.get(results["preset"], 0),
         results["dataset"]["episodes"],
+        row["n_seeds"],
         results["finished"],
     )
 
@@ -333,7 +336,7 @@ def summary_choice(runs: list[tuple[Path, dict]]) -> dict:
     for table, reference in PAPER_TABLES:
         for ref in reference.values():
             found = [
-                (_scale(res), d, res, r) for d, res in runs for r in _paper_rows(res, *ref[:2])
+                (_scale(res, r), d, res, r) for d, res in runs for r in _paper_rows(res, *ref[:2])
             ]
             best = max(found, key=lambda f: f[0]) if found else None
             chosen[(table, ref.label)] = (ref, best[1:] if best else None)
@@ -421,9 +424,10 @@ def _summary_lines(runs: list[tuple[Path, dict]]) -> list[str]:
         "",
         (
             "Each of our rows comes from the run of the largest scale that has it (the `paper` "
-            "preset over `cpu`, then the larger dataset, then the later run); the paper's rows "
-            "below ours. The first table is the held-out-object row at that scale and in the main "
-            "job (`make heldout`). Each run's own section below has its command and timings."
+            "preset over `cpu`, then the larger dataset, then more seeds, then the later run); the "
+            "paper's rows below ours. The first table is the held-out-object row at that scale and "
+            "in the main job (`make heldout`). Each run's own section below has its command and "
+            "timings."
         ),
         "",
         headline_markdown(runs, columns=None),

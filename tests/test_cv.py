@@ -8,6 +8,7 @@ and trains nothing.
 
 import contextlib
 import io
+import json
 
 import h5py
 import jax
@@ -271,3 +272,38 @@ def test_cv_folds_is_refused_where_there_are_no_cv_rows(dataset, tmp_path):
     options = parse_options(["--cv-folds", "3"], heldout.SPEC)
     assert options.cv_folds == 3 and str(options.out) == "runs/heldout-cv"
     assert parse_options([], heldout.SPEC).cv_folds is None
+
+
+def test_probe_table_keeps_overflowing_cells_apart_and_writes_json(tmp_path, monkeypatch, capsys):
+    # a look-based MAPE can reach 1e12 (results/probe-paper-v3): the cell before it must still
+    # end where the next one begins
+    r = {
+        "tactile": {c: (0.5, 0.25) for c in learnability._SPLIT_COLUMNS},
+        "appearance": {
+            "mass_acc": (0.714, 0.0),
+            "friction_acc": (0.619, 0.082),
+            "stiffness_pearson_r": (0.031, 0.444),
+            "stiffness_mape": (3709044602956.896, 6424253654721.183),
+        },
+        "baseline": {
+            "mass_acc": (0.571, 0.143),
+            "friction_acc": (0.476, 0.165),
+            "stiffness_pearson_r": (float("nan"), float("nan")),
+            "stiffness_mape": (346.194, 248.805),
+        },
+    }
+    text = learnability.format_split_table(r, "held_out_object", (0, 1), "windows")
+    rows = {line.split()[0]: line.split()[1:] for line in text.splitlines()[2:]}
+    assert rows["appearance"][6:9] == ["0.031", "+-", "0.444"]
+    assert rows["appearance"][9:] == ["3709044602956.896", "+-", "6424253654721.183"]
+    assert rows["baseline"][6] == "-"
+    monkeypatch.setattr(learnability, "split_probe", lambda *a, **k: r)
+    out = tmp_path / "probe.json"
+    args = ["DATA", "--windows", "--split", "held_out_object", "--seeds", "0,1", "--json", str(out)]
+    assert learnability.main(args) == 0
+    assert text in capsys.readouterr().out
+    got = json.loads(out.read_text())
+    assert got["protocol"] == "held_out_object" and got["seeds"] == [0, 1]
+    assert got["features"]["tactile"]["mass_acc"] == {"mean": 0.5, "std": 0.25}
+    assert got["features"]["baseline"]["stiffness_pearson_r"] == {"mean": None, "std": None}
+    assert got["features"]["appearance"]["stiffness_mape"]["mean"] == 3709044602956.896

@@ -143,3 +143,24 @@ def test_the_main_job_is_the_default_recipe_not_a_later_variant(tmp_path):
     config["options"]["windows_per_episode"] = None  # the same recipe, finished later: it is
     (variant / "config.json").write_text(json.dumps(config))
     assert results_md.main_job(runs)[0] == variant
+
+
+def test_the_summary_keeps_the_row_of_more_seeds_over_a_later_one_of_fewer(tmp_path):
+    """A later paper-scale variant trained on fewer seeds (one GPU session's time) does not
+    replace the three-seed row of the same scale in the summary; at equal seeds the later wins."""
+    three = ROOT / "results" / "heldout-paper-v2-md5"
+    res3 = json.loads((three / "results.json").read_text())
+    res2 = json.loads(json.dumps(res3))
+    res2["finished"] = "2099-01-01T00:00:00+00:00"
+    for row in res2["rows"]:
+        row["n_seeds"], row["seeds"], row["per_seed"] = 2, row["seeds"][:2], row["per_seed"][:2]
+    later = tmp_path / "heldout-paper-later"
+    label = results_md.paper_reference.TABLE_II["held_out_object"].label
+
+    def pick(runs):
+        return results_md.summary_choice(runs)[("Table II", label)][1][0]
+
+    assert pick([(three, res3), (later, res2)]) == three
+    for row in res2["rows"]:
+        row["n_seeds"] = 3
+    assert pick([(three, res3), (later, res2)]) == later
