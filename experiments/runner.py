@@ -63,8 +63,8 @@ from experiments.run_record import (
 from experiments.training import (
     Controls,
     RunIncomplete,
+    StepInputs,
     evaluation_step,
-    place_dataset,
     plan_epochs,
     train_seeds,
 )
@@ -217,7 +217,7 @@ def _finished_row(p: RowPlan, options: Options) -> dict | None:
 def run_row(
     p: RowPlan,
     data: PreparedData,
-    dataset,
+    inputs: StepInputs,
     seeds: list[int],
     options: Options,
     controls: Controls,
@@ -257,6 +257,7 @@ def run_row(
         f"{plan.steps_per_epoch} steps of {p.train.batch_size} windows "
         f"(train windows per seed and epoch: {list(plan.windows_per_seed)})"
     )
+    step_model, dataset = inputs(p.model, p.train)
     t0 = time.monotonic()
     with timer("train"):
         result = train_seeds(
@@ -264,7 +265,7 @@ def run_row(
             host=data.host,
             seeds=seeds,
             splits=splits,
-            model_cfg=p.model,
+            model_cfg=step_model,
             train_cfg=p.train,
             plan=plan,
             checkpoint_dir=p.folder / "checkpoints",
@@ -285,7 +286,7 @@ def run_row(
     )
     t0 = time.monotonic()
     with timer("test evaluation"):
-        eval_fn = evaluation_step(p.model, len(seeds), options.seed_loop)
+        eval_fn = evaluation_step(step_model, len(seeds), options.seed_loop)
         rows, preds, stacked = evaluate(
             eval_fn,
             result.states,
@@ -439,13 +440,13 @@ def run_options(
             out / "label_distributions.png",
             f"{data.kind} dataset: label distributions, fixed boundaries",
         )
-    dataset = place_dataset(
+    inputs = StepInputs(
         data.loaded.windows, len(cross_validation.model_seeds(seeds, options.cv_folds))
     )
     rows_done: list[dict] = []
     try:
         for p in plans:
-            row = run_row(p, data, dataset, seeds, options, controls, timer)
+            row = run_row(p, data, inputs, seeds, options, controls, timer)
             # a Table V training is tested twice (ID, OOD): one table row each
             extra = row.pop("additional_rows", [])
             rows_done += [row, *extra]

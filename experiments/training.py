@@ -154,6 +154,37 @@ def place_dataset(dataset: windows.WindowDataset, num_seeds: int) -> windows.Win
     return put_replicated(dataset, seed_mesh(num_seeds))
 
 
+class StepInputs:
+    """Per row, the model config its steps are built with and the placed dataset they read.
+
+    A row whose streams pool their inputs (the `cpu` and `tiny` presets' input_downscale of 5)
+    reads the dataset pooled once (`windows.pool_window_dataset`) with `pooled_inputs` set: on 2
+    CPU cores pooling every window's full-size frames in every step took about a quarter of the
+    `cpu` preset's step (BENCHMARKS.md). Not with frame augmentation, which acts on the
+    full-size 8-bit frames. Each pooling setting is pooled and placed once per run and shared
+    by its rows; the row's own config (what is recorded and checkpointed) is unchanged.
+    """
+
+    def __init__(self, dataset: windows.WindowDataset, num_seeds: int):
+        self._dataset, self._num_seeds, self._placed = dataset, num_seeds, {}
+
+    def __call__(
+        self, model_cfg: ModelConfig, train_cfg: TrainConfig
+    ) -> tuple[ModelConfig, windows.WindowDataset]:
+        pools = model_cfg.visual_downscale > 1 or model_cfg.input_downscale > 1
+        key = None
+        if pools and train_cfg.rgb_augment == "none" and not model_cfg.pooled_inputs:
+            key = (model_cfg.visual_downscale, model_cfg.input_downscale,
+                   model_cfg.tactile_input_scale)  # fmt: skip
+        if key not in self._placed:
+            data = self._dataset
+            if key is not None:
+                data = windows.pool_window_dataset(data, *key)
+            self._placed[key] = place_dataset(data, self._num_seeds)
+        step_cfg = model_cfg if key is None else dataclasses.replace(model_cfg, pooled_inputs=True)
+        return step_cfg, self._placed[key]
+
+
 def _needs_steps_per_epoch(train_cfg: TrainConfig) -> bool:
     # Passing it only where it matters keeps one compiled step for datasets of different sizes.
     return train_cfg.lr_schedule == "cosine" or train_cfg.task_weighting == "dwa"

@@ -175,3 +175,24 @@ def test_speed_settings_compute_the_same_encoder():
     np.testing.assert_allclose(out1, out0, rtol=1e-4, atol=1e-5)
     for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g0)):
         np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-5)
+
+    # pooled_inputs: the frames / 255 and the flow pooled beforehand (in NumPy here: 5 x 5 block
+    # means, the flow also / 5) give the plain encoder's outputs and gradients on the full ones
+    def np_pool(x):
+        n, t, h, w, c = x.shape
+        return x.reshape(n, t, h // 5, 5, w // 5, 5, c).mean(axis=(3, 5)).astype(np.float32)
+
+    pooled = ModalityEncoder(True, True, **sizes, pooled_inputs=True)
+    frames_p = jnp.asarray(np_pool(np.asarray(frames, np.float64) / 255.0))
+    flow_p = jnp.asarray(np_pool(np.asarray(flow, np.float64)) / 5)
+
+    def pooled_loss(params):
+        out, _ = pooled.apply(
+            {**variables, "params": params}, frames_p, flow_p, True, mutable=["batch_stats"]
+        )
+        return jnp.sum(jnp.sin(out)), out
+
+    (_, out2), g2 = jax.jit(jax.value_and_grad(pooled_loss, has_aux=True))(variables["params"])
+    np.testing.assert_allclose(out2, out0, rtol=1e-4, atol=1e-5)
+    for a, b in zip(jax.tree.leaves(g2), jax.tree.leaves(g0)):
+        np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-5)

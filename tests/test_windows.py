@@ -208,3 +208,55 @@ def test_layout_and_validation_errors(world):
         )
     with pytest.raises(ValueError, match="contact index"):
         W.all_windows(([4], [4]), [0], 2)
+
+
+def _np_pool(x, f):
+    """(N, T, H, W, C) -> non-overlapping f x f means, written out in NumPy."""
+    n, t, h, w, c = x.shape
+    return x.reshape(n, t, h // f, f, w // f, f, c).mean(axis=(3, 5))
+
+
+def test_pooled_dataset_gathers_the_windows_pooled(world):
+    """Pooling the dataset once, in chunks (rows_per_call below the frame count), then
+    gathering gives what pooling each gathered full-size window gives, as the streams pool it:
+    frames / 255 (or log(1 + x) / log 256) averaged over f x f blocks, flows averaged and / f."""
+    dataset = world[0]
+    windows = W.all_windows(dataset, np.arange(len(TABLES)), batch_size=16)
+    args = windows["episode"], windows["t"], windows["weight"]
+    full = jax.tree.map(np.asarray, jax.jit(W.gather)(dataset, *args))
+    pooled_ds = W.pool_window_dataset(dataset, 5, 4, "log", rows_per_call=7)
+    assert pooled_ds.rgb.shape == (dataset.rgb.shape[0], 18, 32, 3)
+    assert pooled_ds.tactile.shape == (dataset.tactile.shape[0], 45, 10)
+    pooled = jax.tree.map(np.asarray, jax.jit(W.gather)(pooled_ds, *args))
+    np.testing.assert_allclose(pooled["rgb"], _np_pool(full["rgb"] / 255.0, 5), rtol=1e-6)
+    log_tactile = np.log1p(full["tactile"].astype(np.float64)) / np.log(256.0)
+    np.testing.assert_allclose(pooled["tactile"], _np_pool(log_tactile, 4), rtol=1e-6)
+    flow = full["rgb_flow"].astype(np.float64)
+    np.testing.assert_allclose(pooled["rgb_flow"], _np_pool(flow, 5) / 5, rtol=1e-5, atol=1e-6)
+    flow = full["tactile_flow"].astype(np.float64)
+    np.testing.assert_allclose(pooled["tactile_flow"], _np_pool(flow, 4) / 4, rtol=1e-5, atol=1e-6)
+    for k in ("rgb", "tactile", "rgb_flow", "tactile_flow"):
+        assert pooled[k].dtype == np.float32
+    for k in ("text", "text_mask", "mass_class", "stiffness", "episode", "t", "weight"):
+        np.testing.assert_array_equal(pooled[k], full[k])
+
+
+def test_step_inputs_pool_once_per_setting_and_not_with_frame_augmentation(world):
+    """The runner's rows read the dataset pooled once per pooling setting, with the model told
+    so; frame augmentation (on full-size 8-bit frames) and unpooled models read it as stored."""
+    import dataclasses
+
+    from experiments.training import StepInputs
+    from vitacphys_jax.config import model_preset, train_preset
+
+    dataset = world[0]
+    inputs = StepInputs(dataset, 1)
+    tiny, train = model_preset("tiny"), train_preset("tiny")
+    cfg, pooled = inputs(tiny, train)
+    assert cfg == dataclasses.replace(tiny, pooled_inputs=True)
+    assert pooled.rgb.shape[1:] == (18, 32, 3) and pooled.rgb.dtype == np.float32
+    assert inputs(dataclasses.replace(tiny, ablation="no_text"), train)[1] is pooled
+    colour = dataclasses.replace(train, rgb_augment="colour")
+    assert inputs(tiny, colour)[0] == tiny and inputs(tiny, colour)[1].rgb.dtype == np.uint8
+    full_size = dataclasses.replace(tiny, input_downscale=1)
+    assert inputs(full_size, train)[0] == full_size

@@ -22,14 +22,25 @@ RGB_HW = (90, 160)
 TACTILE_HW = (180, 40)
 
 
+def pooled_hw(cfg: ModelConfig) -> tuple[tuple[int, int], tuple[int, int]]:
+    """(visual, tactile) frame sizes after the streams' average pooling."""
+    fv, ft = cfg.visual_downscale, cfg.input_downscale
+    return (RGB_HW[0] // fv, RGB_HW[1] // fv), (TACTILE_HW[0] // ft, TACTILE_HW[1] // ft)
+
+
 def batch_spec(cfg: ModelConfig, batch_size: int) -> dict[str, jax.ShapeDtypeStruct]:
-    """ShapeDtypeStructs of every batch key for `batch_size` windows."""
+    """ShapeDtypeStructs of every batch key for `batch_size` windows (with `cfg.pooled_inputs`,
+    frames and flows float32 at `pooled_hw`)."""
     b = batch_size
+    if cfg.pooled_inputs:
+        (rgb_hw, tactile_hw), frames, flows = pooled_hw(cfg), jnp.float32, jnp.float32
+    else:
+        rgb_hw, tactile_hw, frames, flows = RGB_HW, TACTILE_HW, jnp.uint8, jnp.float16
     return {
-        "rgb": jax.ShapeDtypeStruct((b, NUM_FRAMES, *RGB_HW, 3), jnp.uint8),
-        "tactile": jax.ShapeDtypeStruct((b, NUM_FRAMES, *TACTILE_HW, 1), jnp.uint8),
-        "rgb_flow": jax.ShapeDtypeStruct((b, NUM_FLOWS, *RGB_HW, 2), jnp.float16),
-        "tactile_flow": jax.ShapeDtypeStruct((b, NUM_FLOWS, *TACTILE_HW, 2), jnp.float16),
+        "rgb": jax.ShapeDtypeStruct((b, NUM_FRAMES, *rgb_hw, 3), frames),
+        "tactile": jax.ShapeDtypeStruct((b, NUM_FRAMES, *tactile_hw, 1), frames),
+        "rgb_flow": jax.ShapeDtypeStruct((b, NUM_FLOWS, *rgb_hw, 2), flows),
+        "tactile_flow": jax.ShapeDtypeStruct((b, NUM_FLOWS, *tactile_hw, 2), flows),
         "text": jax.ShapeDtypeStruct((b, NUM_TEXT_TOKENS, cfg.text_dim), jnp.float16),
         "text_mask": jax.ShapeDtypeStruct((b, NUM_TEXT_TOKENS), jnp.bool_),
         "mass_class": jax.ShapeDtypeStruct((b,), jnp.int32),
@@ -54,9 +65,10 @@ def random_batch(
     spec = batch_spec(cfg, batch_size)
     batch = {}
     for name in ("rgb", "tactile"):
-        batch[name] = rng.integers(0, 256, spec[name].shape, dtype=np.uint8)
+        frames = rng.integers(0, 256, spec[name].shape, dtype=np.uint8)
+        batch[name] = frames / np.float32(255) if cfg.pooled_inputs else frames
     for name in ("rgb_flow", "tactile_flow", "text"):
-        batch[name] = rng.standard_normal(spec[name].shape, np.float32).astype(np.float16)
+        batch[name] = rng.standard_normal(spec[name].shape, np.float32).astype(spec[name].dtype)
     lengths_B = rng.integers(1, NUM_TEXT_TOKENS + 1, batch_size)
     batch["text_mask"] = np.arange(NUM_TEXT_TOKENS)[None, :] < lengths_B[:, None]
     for name in ("mass_class", "friction_class"):

@@ -42,6 +42,7 @@ EXECUTION_FIELDS = (
     "max_pool_by_slices",
     "fused_batch_norm",
     "max_pool_block_gradient",
+    "pooled_inputs",
 )
 HEADS = ("ordinal", "ce")
 COMPUTE_DTYPES = ("float32", "bfloat16")
@@ -144,6 +145,12 @@ class ModelConfig:
         max_pool_by_slices. A GPU speed setting: on one H100 the paper step ran 14% faster back
         to back than with max_pool_by_slices (BENCHMARKS.md), so the `paper` preset uses it; on
         the CPU flax's max pool is faster, so the `cpu` preset does not.
+      pooled_inputs: the batch holds frames and flows already scaled and pooled as the streams
+        would (`encoders.pool_content` / `pool_motion`: float32, H/factor x W/factor; the shapes
+        of `batch_spec`), so that a training loop pools its dataset once instead of every
+        window every step (`windows.pool_window_dataset`). Same parameters and sums up to
+        rounding; a CPU speed setting that the experiment runner sets for its steps, not a
+        property of a trained model (checkpoints and `load_predictor` take full-size frames).
     """
 
     resnet_widths: tuple[int, ...] = (64, 128, 256, 512)
@@ -170,6 +177,7 @@ class ModelConfig:
     max_pool_by_slices: bool = False
     fused_batch_norm: bool = False
     max_pool_block_gradient: bool = False
+    pooled_inputs: bool = False
 
     def __post_init__(self):
         if not isinstance(self.resnet_widths, tuple) or not self.resnet_widths:

@@ -210,6 +210,18 @@ def downscale(x_NxTxHxWxC: jax.Array, factor: int) -> jax.Array:
     return jnp.mean(x, axis=(3, 5))
 
 
+def pool_content(frames_NxTxHxWxC: jax.Array, factor: int, scale: str = "linear") -> jax.Array:
+    """What a content stream feeds its ResNet: uint8 frames scaled (`scale_frames`) and
+    average-pooled by `factor`, float32 (N, T, H/factor, W/factor, C)."""
+    return downscale(scale_frames(frames_NxTxHxWxC, scale), factor).astype(jnp.float32)
+
+
+def pool_motion(flow_NxTxHxWx2: jax.Array, factor: int) -> jax.Array:
+    """What a motion stream feeds its ResNet: flow in pixels of the full-size frame, pooled by
+    `factor` and divided by it (pooling shrinks pixels by the same factor), float32."""
+    return downscale(flow_NxTxHxWx2.astype(jnp.float32), factor) / factor
+
+
 class Stream(nn.Module):
     """One stream: a ResNet on every time step, then a projection.
 
@@ -253,6 +265,8 @@ class ModalityEncoder(nn.Module):
     Returns F (B, 14, model_dim) float32, the GRU's hidden state at every step.
     `content_dropout`: in training, the probability that a window's content features are zeroed
     (a "dropout" rng is then needed). `input_scale`: how frames become floats (`scale_frames`).
+    `pooled_inputs`: frames and flow arrive as `pool_content` / `pool_motion` made them (float32,
+    pooled by `downscale`), so the encoder does not scale or pool them again.
     """
 
     use_content: bool
@@ -270,6 +284,7 @@ class ModalityEncoder(nn.Module):
     max_pool_block_gradient: bool = False
     content_dropout: float = 0.0
     input_scale: str = "linear"
+    pooled_inputs: bool = False
 
     @nn.compact
     def __call__(self, frames: jax.Array | None, flow: jax.Array | None, train: bool) -> jax.Array:
@@ -289,8 +304,10 @@ class ModalityEncoder(nn.Module):
         parts = []
         if self.use_content:
             # Dropped before the ResNet, not after: identical result, a fifteenth less work.
-            content = scale_frames(frames[:, 1:], self.input_scale)
-            content = downscale(content, self.downscale).astype(self.dtype)
+            content = frames[:, 1:]
+            if not self.pooled_inputs:
+                content = pool_content(content, self.downscale, self.input_scale)
+            content = content.astype(self.dtype)
             content_BxTxC = stream(name="content")(content, train)
             if train and self.content_dropout > 0.0:
                 # Whole windows lose their content features (no rescaling): the joint projection
@@ -301,8 +318,7 @@ class ModalityEncoder(nn.Module):
                 content_BxTxC = content_BxTxC * keep.astype(content_BxTxC.dtype)
             parts.append(content_BxTxC)
         if self.use_motion:
-            # Flow is in pixels of the full-size frame; pooling shrinks pixels by the same factor.
-            motion = downscale(flow.astype(jnp.float32), self.downscale) / self.downscale
+            motion = flow if self.pooled_inputs else pool_motion(flow, self.downscale)
             parts.append(stream(name="motion")(motion.astype(self.dtype), train))
         z_BxTxD = nn.Dense(self.model_dim, dtype=self.dtype, name="proj")(
             jnp.concatenate(parts, axis=-1)

@@ -136,6 +136,7 @@ class ViTacPhys(nn.Module):
             "max_pool_by_slices": cfg.max_pool_by_slices,
             "fused_batch_norm": cfg.fused_batch_norm,
             "max_pool_block_gradient": cfg.max_pool_block_gradient,
+            "pooled_inputs": cfg.pooled_inputs,
         }
         if cfg.uses_visual_tactile:
             attention = {

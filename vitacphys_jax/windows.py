@@ -197,6 +197,39 @@ def make_window_dataset(
     return WindowDataset(*(jax.device_put(x, device) for x in host))
 
 
+def pool_window_dataset(
+    dataset: WindowDataset, visual_factor: int, tactile_factor: int, tactile_scale: str = "linear",
+    rows_per_call: int = 512,
+) -> WindowDataset:
+    """The dataset as the streams see it, once: frames scaled and pooled by
+    `encoders.pool_content` (rgb `(F, 90/fv, 160/fv, 3)`, tactile `(F, 180/ft, 40/ft)`) and flows
+    by `pool_motion` (`(P, ..., 2)`), all float32; the tables and text unchanged. A model built
+    with `ModelConfig.pooled_inputs` reads its gathered windows as the same model without it reads
+    the full-size ones (up to rounding), so a training loop pays the pooling once per frame
+    instead of once per frame, window and step. Pooled `rows_per_call` rows at a time (one
+    compiled program per array), so that no full-size float32 copy of the dataset is made.
+    """
+    from vitacphys_jax.encoders import pool_content, pool_motion
+
+    def pooled(x, fn):
+        call = jax.jit(lambda rows: fn(rows[None])[0])
+        parts = [call(x[i : i + rows_per_call]) for i in range(0, x.shape[0], rows_per_call)]
+        return jnp.concatenate(parts) if len(parts) > 1 else parts[0]
+
+    def content(factor, scale):
+        return lambda x: pool_content(x, factor, scale)
+
+    def motion(factor):
+        return lambda x: pool_motion(x, factor)
+
+    return dataset._replace(
+        rgb=pooled(dataset.rgb, content(visual_factor, "linear")),
+        tactile=pooled(dataset.tactile[..., None], content(tactile_factor, tactile_scale))[..., 0],
+        rgb_flow=pooled(dataset.rgb_flow, motion(visual_factor)),
+        tactile_flow=pooled(dataset.tactile_flow, motion(tactile_factor)),
+    )
+
+
 def nbytes(dataset: WindowDataset) -> int:
     """Total bytes of the dataset's arrays (works on arrays or `jax.ShapeDtypeStruct`s)."""
     return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in dataset))
