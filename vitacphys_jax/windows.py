@@ -22,6 +22,7 @@ replicated sharding as `device` to `make_window_dataset`.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -197,6 +198,17 @@ def make_window_dataset(
     return WindowDataset(*(jax.device_put(x, device) for x in host))
 
 
+@functools.partial(jax.jit, static_argnames=("factor", "scale"))
+def _pool_rows(rows: jax.Array, factor: int, scale: str | None) -> jax.Array:
+    """(R, H, W, C) rows pooled as a content (`scale` given) or motion (`scale` None) stream
+    pools them; module-level, so that every run of one process reuses its compiled programs."""
+    from vitacphys_jax.encoders import pool_content, pool_motion
+
+    if scale is None:
+        return pool_motion(rows[None], factor)[0]
+    return pool_content(rows[None], factor, scale)[0]
+
+
 def pool_window_dataset(
     dataset: WindowDataset, visual_factor: int, tactile_factor: int, tactile_scale: str = "linear",
     rows_per_call: int = 512,
@@ -206,27 +218,22 @@ def pool_window_dataset(
     by `pool_motion` (`(P, ..., 2)`), all float32; the tables and text unchanged. A model built
     with `ModelConfig.pooled_inputs` reads its gathered windows as the same model without it reads
     the full-size ones (up to rounding), so a training loop pays the pooling once per frame
-    instead of once per frame, window and step. Pooled `rows_per_call` rows at a time (one
-    compiled program per array), so that no full-size float32 copy of the dataset is made.
+    instead of once per frame, window and step. Pooled `rows_per_call` rows at a time, so that no
+    full-size float32 copy of the dataset is made.
     """
-    from vitacphys_jax.encoders import pool_content, pool_motion
 
-    def pooled(x, fn):
-        call = jax.jit(lambda rows: fn(rows[None])[0])
-        parts = [call(x[i : i + rows_per_call]) for i in range(0, x.shape[0], rows_per_call)]
+    def pooled(x, factor, scale):
+        parts = [
+            _pool_rows(x[i : i + rows_per_call], factor, scale)
+            for i in range(0, x.shape[0], rows_per_call)
+        ]
         return jnp.concatenate(parts) if len(parts) > 1 else parts[0]
 
-    def content(factor, scale):
-        return lambda x: pool_content(x, factor, scale)
-
-    def motion(factor):
-        return lambda x: pool_motion(x, factor)
-
     return dataset._replace(
-        rgb=pooled(dataset.rgb, content(visual_factor, "linear")),
-        tactile=pooled(dataset.tactile[..., None], content(tactile_factor, tactile_scale))[..., 0],
-        rgb_flow=pooled(dataset.rgb_flow, motion(visual_factor)),
-        tactile_flow=pooled(dataset.tactile_flow, motion(tactile_factor)),
+        rgb=pooled(dataset.rgb, visual_factor, "linear"),
+        tactile=pooled(dataset.tactile[..., None], tactile_factor, tactile_scale)[..., 0],
+        rgb_flow=pooled(dataset.rgb_flow, visual_factor, None),
+        tactile_flow=pooled(dataset.tactile_flow, tactile_factor, None),
     )
 
 
