@@ -219,15 +219,22 @@ def pool_window_dataset(
     with `ModelConfig.pooled_inputs` reads its gathered windows as the same model without it reads
     the full-size ones (up to rounding), so a training loop pays the pooling once per frame
     instead of once per frame, window and step. Pooled `rows_per_call` rows at a time, so that no
-    full-size float32 copy of the dataset is made.
+    full-size float32 copy of the dataset is made, and a dataset of any length reuses the same
+    compiled programs.
     """
 
     def pooled(x, factor, scale):
+        # the last block padded to full size: one compiled program per array kind, whatever
+        # the dataset's length
+        n = x.shape[0]
+        pad = -n % rows_per_call
+        if pad:
+            x = jnp.concatenate([x, jnp.zeros((pad, *x.shape[1:]), x.dtype)])
         parts = [
             _pool_rows(x[i : i + rows_per_call], factor, scale)
             for i in range(0, x.shape[0], rows_per_call)
         ]
-        return jnp.concatenate(parts) if len(parts) > 1 else parts[0]
+        return (jnp.concatenate(parts) if len(parts) > 1 else parts[0])[:n]
 
     return dataset._replace(
         rgb=pooled(dataset.rgb, visual_factor, "linear"),
