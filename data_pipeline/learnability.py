@@ -442,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
                     for name, m in r.items()
                 },
             }
-            Path(args.json).write_text(json.dumps(out, indent=1, allow_nan=True) + "\n")
+            Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
         return 0
     r = probe(args.dataset, args.folds, args.windows)
     unit = "windows" if args.windows else "episodes"

@@ -224,17 +224,17 @@ def pool_window_dataset(
     """
 
     def pooled(x, factor, scale):
-        # the last block padded to full size: one compiled program per array kind, whatever
-        # the dataset's length
-        n = x.shape[0]
-        pad = -n % rows_per_call
-        if pad:
-            x = jnp.concatenate([x, jnp.zeros((pad, *x.shape[1:]), x.dtype)])
-        parts = [
-            _pool_rows(x[i : i + rows_per_call], factor, scale)
-            for i in range(0, x.shape[0], rows_per_call)
-        ]
-        return (jnp.concatenate(parts) if len(parts) > 1 else parts[0])[:n]
+        parts = []
+        for i in range(0, x.shape[0], rows_per_call):
+            block = x[i : i + rows_per_call]
+            n = block.shape[0]
+            # the last block padded to full size (not the whole array: no copy of the dataset),
+            # so that one compiled program per array kind serves a dataset of any length
+            if n < rows_per_call:
+                pad = jnp.zeros((rows_per_call - n, *x.shape[1:]), x.dtype)
+                block = jnp.concatenate([block, pad])
+            parts.append(_pool_rows(block, factor, scale)[:n])
+        return jnp.concatenate(parts) if len(parts) > 1 else parts[0]
 
     return dataset._replace(
         rgb=pooled(dataset.rgb, visual_factor, "linear"),
