@@ -124,10 +124,17 @@ def read_object_labels(dataset_dir: str | os.PathLike, ontology: Ontology) -> Ob
     )
 
 
-def read_policy_episodes(dataset_dir: str | os.PathLike) -> PolicyEpisodes:
-    """Attributes of every episode of a robot dataset, its objects' labels and its ontology."""
+def read_policy_episodes(
+    dataset_dir: str | os.PathLike, ontology: Ontology | None = None
+) -> PolicyEpisodes:
+    """Attributes of every episode of a robot dataset, its objects' labels and its ontology.
+
+    ontology: the class boundaries that turn objects.csv's measured labels into property
+    indices (default: the dataset's own ontology.json). A predictor in the grasping loop answers
+    in the ontology of its training data, so the policy's token must use that one too.
+    """
     dataset_dir = Path(dataset_dir)
-    ontology = read_ontology(dataset_dir)
+    ontology = read_ontology(dataset_dir) if ontology is None else ontology
     objects = read_object_labels(dataset_dir, ontology)
     ids = list_episode_ids(dataset_dir)
     if not ids:

@@ -3,8 +3,10 @@
     python -m experiments.combine_runs --out runs/ablation_modalities-paper \\
         runs/abl-ours runs/abl-no_flow runs/abl-no_text [--reuse runs/heldout-paper]
 
-The rows of a multi-row script (Tables II, III, IV) may train as separate processes at once
-(`--rows KEY --out DIR` each, for example several on one GPU). This writes the folder that the
+The rows of a multi-row script (Tables II-V) may train as separate processes at once
+(`--rows KEY --out DIR` each, for example several on one GPU). A Table V row brings its OOD test
+(its `ood/` files and its `<key>-ood` row); `--pretrained DIR` says where Table V's pretrained run
+is when the runs were copied from the machine that trained them. This writes the folder that the
 script would have written had it run those rows itself: one results.json, config.json and
 table.md in the paper's layout, and each row's per-seed files (not its checkpoints), for
 `experiments.results_md`. Nothing is trained and the dataset is not read: the table's rows are
@@ -28,7 +30,14 @@ import shutil
 import sys
 from pathlib import Path
 
-from experiments import ablation_losses, ablation_modalities, cross_validation, table2, tables
+from experiments import (
+    ablation_losses,
+    ablation_modalities,
+    cross_validation,
+    table2,
+    table5,
+    tables,
+)
 from experiments.cli import Options, parse_options
 from experiments.outputs import remove_run, run_config, table_head
 from experiments.reuse import adopt_row, find_finished_row
@@ -40,7 +49,9 @@ from experiments.run_record import (
     write_text,
 )
 
-MULTI_ROW_SCRIPTS = {m.SPEC.name: m for m in (table2, ablation_modalities, ablation_losses)}
+MULTI_ROW_SCRIPTS = {
+    m.SPEC.name: m for m in (table2, ablation_modalities, ablation_losses, table5)
+}
 # Options that say where and how long a run went, not what it trained.
 _RUN_ONLY = {
     "--rows": 1,
@@ -120,11 +131,18 @@ def _inherited_entries(run: Path, taken: list[tuple[str, str]], entries: list[di
 
 
 def combine(
-    runs: list[Path], out: Path, reuse: list[Path] = (), argv: list[str] = (), overwrite=False
+    runs: list[Path],
+    out: Path,
+    reuse: list[Path] = (),
+    argv: list[str] = (),
+    overwrite=False,
+    pretrained: Path | None = None,
 ) -> dict:
     """Write the combined run folder `out`; returns its results.json. Raises CombineError.
 
-    argv: the command-line arguments, recorded in config.json and results.json.
+    argv: the command-line arguments, recorded in config.json and results.json. pretrained:
+    where Table V's pretrained run is now, when the runs were copied from the machine that
+    trained them (default: the folder they recorded); its rows' fingerprint still has to match.
     """
     if not runs:
         raise CombineError("no run folder given")
@@ -151,15 +169,20 @@ def combine(
 
     first = records[0][1]
     options = _recorded_options(first, module.SPEC, out)
+    if pretrained is not None:
+        options = dataclasses.replace(options, pretrained=pretrained)
     seeds = first["seeds"]
-    plans = plan_rows(
-        options,
-        module.rows(options),
-        DataIdentity.from_record(first["dataset"]),
-        seeds,
-        out,
-        single=False,
-    )
+    try:
+        plans = plan_rows(
+            options,
+            module.rows(options),
+            DataIdentity.from_record(first["dataset"]),
+            seeds,
+            out,
+            single=False,
+        )
+    except ValueError as error:  # e.g. Table V's --pretrained folder holds no pretrained run
+        raise CombineError(f"{runs[0]}: {error}") from error
     by_key = {p.variant.key: p for p in plans}
     for run, config, _ in records:
         for key, recorded in config["rows"].items():
@@ -183,8 +206,11 @@ def combine(
             continue
         run, folder, done = found
         done = adopt_row(run, folder, done, p.folder)
+        # a Table V training is tested twice (ID, OOD): one table row each, as the runner writes
+        extra = done.pop("additional_rows", [])
         # As the runner does for a reused row: this table's names and paper reference.
         rows.append({**done, "key": p.variant.key, "label": p.variant.label, "paper": p.paper})
+        rows.extend(extra)
         origins.setdefault(run, []).append((p.variant.key, folder.name))
     # The combined runs' records are read already; a --reuse run's only when a row comes from it.
     known = {run: (config, results) for run, config, results in records}
@@ -256,10 +282,17 @@ def main(argv: list[str] | None = None) -> int:
         help="run folders (of any script) whose rows of the same settings may fill missing rows",
     )
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it holds a run")
+    parser.add_argument(
+        "--pretrained",
+        type=Path,
+        help="Table V: the pretrained run's folder, if it moved since the runs recorded it",
+    )
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     try:
-        results = combine(args.runs, args.out, args.reuse, argv, args.overwrite)
+        results = combine(
+            args.runs, args.out, args.reuse, argv, args.overwrite, pretrained=args.pretrained
+        )
     except CombineError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

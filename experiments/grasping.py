@@ -2,7 +2,7 @@
 
     python experiments/grasping.py [--data ROBOT_DIR] [--preset cpu|paper|tiny] [--out DIR]
         [--methods phys,act,vitacformer] [--seeds 0] [--trials-per-object N] [--resume]
-        [--predictor RUN_DIR]
+        [--predictor RUN_DIR --ontology DATA_DIR [--encoder DIR]]
 
 ROBOT_DIR is a robot teleoperation dataset (`python -m data_pipeline.generate --preset robot*`);
 without --data the `robot-default` preset (52 objects x 2 demonstrations) is generated once into
@@ -19,7 +19,12 @@ done and continues an interrupted training from its checkpoint):
    and trial only), so per-trial comparisons are paired; with `--predictor RUN_DIR` (a finished
    predictor run, seed 0, `vitacphys_jax.inference.load_predictor`) ours also grasps with the
    streaming predictor in the loop telling it the voted properties (condition "pred", the
-   paper's deployment loop), on the same trials as with the ground-truth properties;
+   paper's deployment loop), on the same trials as with the ground-truth properties. The
+   predictor answers in its training data's ontology (a transfer dataset inherits the human
+   dataset's class boundaries), so `--ontology DATA_DIR` (that dataset) classes the robot
+   objects' labels for the policy's token and the GT condition too; a predictor of another
+   ontology than the one in use is refused, as is a text prior other than the run's (`--encoder`
+   names its encoder folder if it is not the bundled one);
 4. outcomes (clean / over-force / failure with Wilson 95 % intervals) per method and split,
    Table VI (force agreement with the teleoperation reference on objects both methods grasp
    cleanly), the force trend by ground-truth property class, findings (with "pred": the
@@ -38,6 +43,7 @@ import sys
 import time
 from pathlib import Path
 
+from data_pipeline.dataset_format import DatasetError
 from experiments.grasping_run import METHODS, Options, run
 
 
@@ -62,6 +68,18 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         metavar="RUN_DIR",
         help="a predictor run: also evaluate ours with its predictions in the loop",
+    )
+    p.add_argument(
+        "--ontology",
+        type=Path,
+        metavar="DATA_DIR",
+        help="class the robot objects' labels with DATA_DIR/ontology.json (with --predictor: its "
+        "training data's) instead of the robot dataset's own",
+    )
+    p.add_argument(
+        "--encoder",
+        type=Path,
+        help="the predictor's sentence-transformers folder (default: the bundled one)",
     )
     p.add_argument(
         "--reversed-control",
@@ -93,10 +111,16 @@ def main(argv: list[str] | None = None) -> int:
         resume=args.resume,
         progress=not args.no_progress,
         predictor=args.predictor,
+        ontology=args.ontology,
+        encoder=args.encoder,
         reversed_control=args.reversed_control,
     )
     t0 = time.time()
-    results = run(options)
+    try:
+        results = run(options)
+    except (ValueError, DatasetError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     print(results["table_md"])
     print(f"done in {time.time() - t0:.0f} s; outputs in {args.out}")
     return 0

@@ -55,6 +55,11 @@ class Options:
     resume: bool
     progress: bool
     predictor: Path | None = None  # a predictor run folder: also evaluate ours with "pred"
+    # A dataset folder whose ontology.json classes the robot objects' labels (the policy's token,
+    # the GT condition, the report) instead of the robot dataset's own; with a predictor, the
+    # ontology of the predictor's training data, so that its classes mean what the token means.
+    ontology: Path | None = None
+    encoder: Path | None = None  # the predictor's text encoder folder (None: the bundled one)
     # Also evaluate ours told the reversed properties (mass 2-m, bin 9-b, friction 2-f) on the
     # same scenes: a control of whether the policy's grip follows its property token at all.
     reversed_control: bool = False
@@ -177,7 +182,7 @@ PRED_FIELDS = {
 }
 
 
-def predictor_text(run_dir: Path, model_cfg, episodes, object_ids, log):
+def predictor_text(run_dir: Path, model_cfg, episodes, object_ids, encoder=None):
     """Per object, the pre-contact text features `(257, D)` float16 and mask `(257,)` bool the
     predictor reads, and a record of where they came from.
 
@@ -186,54 +191,90 @@ def predictor_text(run_dir: Path, model_cfg, episodes, object_ids, log):
     the run was trained with), computed before the trials as a rig computes it once before
     contact. The "scene" describer writes from the object's category and appearance only (the
     episode id only varies the phrasing; it reads no frames), so this is the text the model saw
-    in training for that object. Where that is not reproducible (a model without text, an
-    encoder other than the default one the cache uses, a describer that cannot run here), every
-    object gets zero features and an all-False mask (`no_text`), and the record says so.
-    """
-    import json
+    in training for that object. encoder: the sentence-transformers folder (None: the bundled
+    all-MiniLM-L6-v2); its weights and settings must be those the run recorded.
 
+    A model that reads text is never given zeros in place of its prior: that is an input it
+    never saw in training (with the modality dropout of the presets, one it saw only as noise),
+    and the loop would measure a crippled predictor. A missing or different encoder, or
+    features of another width, raise ValueError naming the run and what to pass instead.
+    """
+    from data_pipeline.text_cache import encoder_fingerprint, ensure_text_features
     from vitacphys_jax.deploy import predictor_stream as ps
 
-    zeros = {o: ps.no_text(model_cfg.text_dim) for o in object_ids}
     if not model_cfg.uses_text:
+        zeros = {o: ps.no_text(model_cfg.text_dim) for o in object_ids}
         return zeros, {"source": "none (the model reads no text)"}
-    run_config = json.loads((Path(run_dir) / "config.json").read_text())
+    run_config = read_json(Path(run_dir) / "config.json")
     text = run_config.get("dataset", {}).get("text", {})
     describer = text.get("describer", "scene")
+    where = "the bundled all-MiniLM-L6-v2" if encoder is None else f"--encoder {encoder}"
     try:
-        from data_pipeline.text_cache import encoder_fingerprint, ensure_text_features
-
-        default = encoder_fingerprint(None)
-        default.pop("encoder")
-        if text.get("encoder_fingerprint", default) != default:
-            raise ValueError(f"the run's encoder {text.get('encoder')!r} is not the default one")
-        if default["dim"] != model_cfg.text_dim:  # before describing and encoding anything
-            raise ValueError(
-                f"features {default['dim']} wide, the model reads {model_cfg.text_dim}"
-            )
-        first = {}
-        for e, obj in zip(episodes.episode_id, episodes.object_id):
-            first.setdefault(obj, e)
-        ids = [first[o] for o in object_ids]
-        features, mask = ensure_text_features(
-            episodes.dataset_dir, ids, describer=describer, progress=False
+        ours = encoder_fingerprint(encoder)
+    except (OSError, ValueError) as err:
+        raise ValueError(
+            f"--predictor {run_dir}: its model reads the text prior, and {where} cannot be read "
+            f"({err}); pass --encoder with the sentence-transformers folder the run used "
+            f"({text.get('encoder')!r})"
+        ) from err
+    ours.pop("encoder")
+    recorded = text.get("encoder_fingerprint")
+    if recorded is not None and recorded != ours:
+        raise ValueError(
+            f"--predictor {run_dir}: trained on text features of {text.get('encoder')!r} "
+            f"(weights sha256 {recorded.get('weights_sha256', '?')[:12]}), but {where} has "
+            f"weights sha256 {ours['weights_sha256'][:12]}; pass --encoder with the run's encoder"
         )
-        if features.shape[-1] != model_cfg.text_dim:
-            raise ValueError(
-                f"features {features.shape[-1]} wide, the model reads {model_cfg.text_dim}"
-            )
-    except (OSError, RuntimeError, TypeError, ValueError) as err:
-        # No reproducible text prior here (missing cache or encoder, an endpoint that does not
-        # answer, another encoder): the loop runs without one, and the record says why.
-        log(f"  predictor text prior: zeros ({err})")
-        return zeros, {"source": f"none ({type(err).__name__}: {err})", "describer": describer}
+    if ours["dim"] != model_cfg.text_dim:  # before describing and encoding anything
+        raise ValueError(
+            f"--predictor {run_dir}: {where} gives features {ours['dim']} wide, the model reads "
+            f"{model_cfg.text_dim}"
+        )
+    first = {}
+    for e, obj in zip(episodes.episode_id, episodes.object_id):
+        first.setdefault(obj, e)
+    ids = [first[o] for o in object_ids]
+    features, mask = ensure_text_features(
+        episodes.dataset_dir, ids, describer=describer, encoder_dir=encoder, progress=False
+    )
     out = {o: (features[i].astype(np.float16), mask[i]) for i, o in enumerate(object_ids)}
     record = {
         "source": "each object's first demonstration's pre-contact description",
         "describer": describer,
+        "encoder": text.get("encoder"),
         "episodes": ids,
     }
     return out, record
+
+
+def check_predictor_ontology(run_dir: Path, ontology, ontology_dir: Path | None) -> None:
+    """Refuse a predictor whose classes are of another ontology than the policy's token.
+
+    The predictor's mass and friction classes and its stiffness bins are those of its training
+    data's ontology.json (the transfer dataset inherits the human dataset's), while a robot
+    dataset's own ontology is fitted on its 52 objects: the same class index can mean another
+    range of grams or friction coefficients. The recorded training-data folder is compared by
+    value where it is present; where it is not (the run was copied from another machine), the
+    caller must name the ontology with `--ontology` (ValueError otherwise).
+    """
+    from data_pipeline.ontology import ONTOLOGY_FILE, read_ontology
+
+    recorded = read_json(Path(run_dir) / "config.json").get("dataset", {}).get("dir")
+    folder = Path(recorded) if recorded else None
+    if folder is not None and (folder / ONTOLOGY_FILE).is_file():
+        theirs = read_ontology(folder, check_objects=False)
+        if theirs != ontology:
+            used = ontology_dir if ontology_dir is not None else "the robot dataset"
+            raise ValueError(
+                f"--predictor {run_dir}: its classes are those of {folder / ONTOLOGY_FILE}, not "
+                f"of the ontology the policy's token uses here ({used}); pass --ontology {folder}"
+            )
+    elif ontology_dir is None:
+        raise ValueError(
+            f"--predictor {run_dir}: its training data ({recorded}) is not here to check that "
+            "the predictor's classes and the policy's token share one ontology; pass --ontology "
+            "with that dataset folder (or a copy of it)"
+        )
 
 
 def load_loop_predictor(options, episodes, object_ids, log) -> dict:
@@ -244,8 +285,12 @@ def load_loop_predictor(options, episodes, object_ids, log) -> dict:
     from vitacphys_jax.policy import closed_loop
 
     predict, variables, model_cfg, info = load_predictor(options.predictor)
+    check_predictor_ontology(options.predictor, episodes.ontology, options.ontology)
     stream = ps.StreamConfig.from_ontology(episodes.ontology)
-    text, text_record = predictor_text(options.predictor, model_cfg, episodes, object_ids, log)
+    text, text_record = predictor_text(
+        options.predictor, model_cfg, episodes, object_ids, options.encoder
+    )
+    log(f"  predictor text prior: {text_record['source']}")
     record = {
         "run": Path(options.predictor).name,
         "row": info["row"],
@@ -281,8 +326,14 @@ def evaluate(
     ):
         log(f"  {path.name}: trials of another predictor; evaluating again")
         trials = {"batches": []}
+    # Trials told other property indices (another ontology) are other trials.
+    ontology = episodes.ontology.to_dict()
+    if trials.get("ontology", ontology) != ontology:
+        log(f"  {path.name}: trials under another ontology; evaluating again")
+        trials = {"batches": []}
     if trials.get("complete"):
         return trials
+    trials["ontology"] = ontology
     if perception is not None:
         trials["predictor"] = perception["record"]
     ccfg = controller.ControllerConfig(trained["config"])
@@ -391,7 +442,10 @@ def run(options: Options) -> dict:
         data_dir, _, _ = ensure_dataset(ROBOT_DEFAULT, "robot-default", options.progress, log)
     options.out.mkdir(parents=True, exist_ok=True)
 
-    episodes = policy_data.read_policy_episodes(data_dir)
+    from data_pipeline.ontology import ONTOLOGY_FILE, read_ontology
+
+    ontology = None if options.ontology is None else read_ontology(options.ontology)
+    episodes = policy_data.read_policy_episodes(data_dir, ontology)
     specs = object_specs(episodes)
     train_idx, val_idx = policy_data.split_demonstrations(episodes, VAL_FRACTION, seed=0)
     hold_s = options.hold_s or hold_from_length(int(episodes.length.max()))
@@ -405,11 +459,16 @@ def run(options: Options) -> dict:
     )
     manifest = Path(data_dir) / "manifest.json"
     data_fp = sha256_file(manifest)[:16] if manifest.exists() else "none"
+    if options.ontology is not None:  # other property indices: another training
+        data_fp += f"+ontology:{sha256_file(options.ontology / ONTOLOGY_FILE)[:16]}"
     config = {
         "script": "grasping",
         "created": utc_now(),
         "preset": preset,
         "data": {"dir_name": Path(data_dir).name, "manifest_sha256": data_fp},
+        "ontology": "robot dataset's own"
+        if options.ontology is None
+        else f"{options.ontology.name}/{ONTOLOGY_FILE}",
         "methods": list(options.methods),
         "seeds": options.seeds,
         "trials_per_object": trials_per_object,

@@ -39,9 +39,13 @@ def adopt_row(run: Path, folder: Path, done: dict, target: Path) -> dict:
     """Copy a finished row's files from `folder` (a row folder of `run`) into `target` and write
     its row_result.json there with `reused_from`; returns that row result."""
     target.mkdir(parents=True, exist_ok=True)
-    for pattern in REUSED_ROW_FILES:
-        for f in folder.glob(pattern):
-            shutil.copy2(f, target / f.name)
+    # A Table V row also holds its OOD test's files, in the folder its additional row names.
+    subfolders = [extra["folder"] for extra in done.get("additional_rows", []) if "folder" in extra]
+    for sub in ("", *subfolders):
+        (target / sub).mkdir(parents=True, exist_ok=True)
+        for pattern in REUSED_ROW_FILES:
+            for f in (folder / sub).glob(pattern):
+                shutil.copy2(f, target / sub / f.name)
     # Named by run (and row) folder, not by path: results files travel between machines.
     done = {**done, "reused_from": "/".join(folder.parts[len(run.parts) - 1 :])}
     write_json(target / "row_result.json", done)

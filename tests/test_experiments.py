@@ -809,6 +809,38 @@ def test_table5_tests_each_training_on_id_and_ood_episodes(table5_run):
     assert "| OOD, fine-tuned, Tele+Aug+H — paper (Table V)" in text
 
 
+def test_combine_runs_takes_table5_rows_with_their_ood_tests(table5_run, held, tmp_path):
+    out = table5_run["out"]
+    pretrained = read(out / "config.json")["options"]["pretrained"]
+    # the pretrained run as copied from another machine: its records under another folder
+    moved = tmp_path / "pretrained-copy"
+    moved.mkdir()
+    shutil.copy2(os.path.join(pretrained, "config.json"), moved / "config.json")
+    combined = tmp_path / "combined"
+    argv = ["--out", str(combined), "--pretrained", str(moved), str(out)]
+    code, stdout, err = run(combine_runs.main, argv)
+    assert code == 0, err[-3000:]
+    results = read(combined / "results.json")
+    assert [r["key"] for r in results["rows"]] == ["ft-tele-aug-h", "ft-tele-aug-h-ood"]
+    for name in ("metrics_seed0.json", "ood/metrics_seed0.json"):
+        assert read(combined / "ft-tele-aug-h" / name) == read(out / "ft-tele-aug-h" / name)
+    want = read(out / "results.json")["rows"]
+    assert [r["mean"] for r in results["rows"]] == [r["mean"] for r in want]
+    assert "OOD, Fine-tuned, Tele+Aug+H" in stdout
+    # another pretrained run is another training: its rows are refused, not relabelled
+    other = read(moved / "config.json")
+    other["rows"]["in_distribution"]["fingerprint"] = "0" * 16
+    (moved / "config.json").write_text(json.dumps(other))
+    code, _, err = run(
+        combine_runs.main, ["--out", str(tmp_path / "c2"), "--pretrained", str(moved), str(out)]
+    )
+    assert code == 2 and "trained with other settings" in err and "pretrained" in err
+    # and a folder that holds no pretrained run is named in a clear error
+    argv = ["--out", str(tmp_path / "c3"), "--pretrained", str(held["out"]), str(out)]
+    code, _, err = run(combine_runs.main, argv)
+    assert code == 2 and "in_distribution" in err
+
+
 def test_fine_tuning_needs_a_run_with_an_in_distribution_row(table5_run, held, tmp_path):
     for pretrained, message in (
         (tmp_path, "not a run folder"),

@@ -4,6 +4,7 @@ bad frames. (The tiny model in the stream against `make_predict` on the offline 
 tests/test_replay.py, which compiles that stream anyway.)"""
 
 import collections
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -168,12 +169,14 @@ def recount(values, c, t):
     }
 
 
-def test_voting_matches_a_numpy_recount_and_the_property_token():
+@pytest.mark.parametrize("vote_frames", [None, 5])
+def test_voting_matches_a_numpy_recount_and_the_property_token(vote_frames):
     rgb, tactile, values = scripted_episode()
     c = 4
-    step = ps.make_step(scripted_predict, CONFIG)
+    config = dataclasses.replace(CONFIG, vote_frames=vote_frames)
+    step = ps.make_step(scripted_predict, config)
     variables = {"scale": jnp.float32(0.5)}
-    state = ps.init(*ps.no_text(TEXT_DIM), CONFIG)
+    state = ps.init(*ps.no_text(TEXT_DIM), config)
     for t, frame in enumerate(frames_of(rgb, tactile)):
         state, out = step(variables, state, frame)
         out = jax.device_get(out)
@@ -183,8 +186,9 @@ def test_voting_matches_a_numpy_recount_and_the_property_token():
             np.testing.assert_array_equal(out.props, [0, 3, 10, 3])
             continue
         assert int(out.contact_index) == c
-        assert int(out.mass_class) == values[t] % 3
-        want = recount(values, c, t)
+        assert int(out.mass_class) == values[t] % 3  # predicted past the horizon too
+        # frames c .. c + vote_frames - 1 vote; later ones leave the vote as it was
+        want = recount(values, c, t if vote_frames is None else min(t, c + vote_frames - 1))
         for name, value in want.items():
             np.testing.assert_allclose(getattr(out, name), value, rtol=1e-5, err_msg=name)
         np.testing.assert_array_equal(
@@ -240,3 +244,9 @@ def test_bad_frames_are_refused_naming_the_field_and_leave_the_state():
         jax.tree.map(np.testing.assert_array_equal, jax.device_get(state), snapshot)
     state, out = step(variables, state, ps.Frame(rgb[1], tactile[1], 2.0))
     assert int(out.frame_index) == 1
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5])
+def test_a_vote_horizon_must_be_a_positive_number_of_frames(bad):
+    with pytest.raises(ValueError, match="vote_frames"):
+        ps.StreamConfig(stiffness_edges=EDGES, vote_frames=bad)

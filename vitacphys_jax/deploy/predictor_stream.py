@@ -34,7 +34,8 @@ a timestamp in float32 seconds):
 4. prediction from contact on (skipped, under jit without vmap, before contact): `predict(
    variables, window)` with a window batch of one (`vitacphys_jax.inference.make_predict`, or an
    onnxruntime session: `vitacphys_jax.deploy.onnx_export.onnx_predict`).
-5. voting over the frames since contact (cumulative, never reset within an episode):
+5. voting over the frames since contact (cumulative, never reset within an episode), for the
+   first `StreamConfig.vote_frames` of them (30: the windows the predictor was trained on):
    - mass and friction class: the majority of the per-frame classes; a tie goes to the tied class
      of the highest mean probability (then to the lower class);
    - stiffness N/mm: the geometric mean of the per-frame predictions (the mean of their logs:
@@ -60,9 +61,11 @@ refused frame leaves it as it was.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import itertools
+import os
 from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
@@ -98,13 +101,29 @@ Predict = Callable[[Any, Mapping[str, jax.Array]], Mapping[str, jax.Array]]
 class StreamConfig:
     """stiffness_edges: the 9 interior stiffness bin edges in N/mm (the dataset's
     `Ontology.stiffness_edges`). contact: the onset detector. flow: the Farneback parameters
-    (the training data's, `vitacphys_jax.flow.DEFAULT_FLOW`)."""
+    (the training data's, `vitacphys_jax.flow.DEFAULT_FLOW`). vote_frames: how many frames from
+    contact on vote (None: every frame while the stream runs).
+
+    Why a vote horizon: the predictor is trained on windows that end within the 30 frames after
+    contact (each episode keeps 30 post-contact frames), so a window ending later - the lift and
+    the 5-s hold of a whole grasping trial - is an input it never saw, and over a trial of 240
+    frames those would cast seven votes in eight. From frame c + vote_frames on, the per-frame
+    prediction still runs and is reported, but the vote stays as it was.
+    """
 
     stiffness_edges: tuple[float, ...]
     contact: contact.ContactConfig = dataclasses.field(default_factory=contact.ContactConfig)
     flow: FlowConfig = DEFAULT_FLOW
+    vote_frames: int | None = QUEUE_LEN
 
     def __post_init__(self):
+        if self.vote_frames is not None and (
+            not isinstance(self.vote_frames, int) or self.vote_frames < 1
+        ):
+            raise ValueError(
+                f"StreamConfig: vote_frames must be a positive number of frames or None, got "
+                f"{self.vote_frames!r}"
+            )
         edges = tuple(float(e) for e in self.stiffness_edges)
         if len(edges) != N_STIFFNESS_BINS - 1 or any(a > b for a, b in itertools.pairwise(edges)):
             raise ValueError(
@@ -248,10 +267,30 @@ def _host_pair_flow(prev_rgb, next_rgb, prev_tactile, next_tactile, needed, *, c
     next_tactile = np.asarray(next_tactile).reshape(-1, *TACTILE_HW)
     rgb_rows = rgb_flow.reshape(-1, *RGB_FLOW_SHAPE)
     tactile_rows = tactile_flow.reshape(-1, *TACTILE_FLOW_SHAPE)
-    for i in np.flatnonzero(needed.reshape(-1)):
+
+    def one_row(i):
         rgb_rows[i] = rgb_pair_flow(to_gray(prev_rgb[i]), to_gray(next_rgb[i]), config)
         tactile_rows[i] = tactile_pair_flow(prev_tactile[i], next_tactile[i], config)
+
+    rows = np.flatnonzero(needed.reshape(-1))
+    if len(rows) > 1:
+        # Under vmap this call carries every trial's pair of the frame (256 in a closed-loop
+        # batch, about 1 s on one core); OpenCV releases the GIL, so threads spread the rows over
+        # the host's cores. Each row writes only its own slices: the result does not depend on
+        # the order in which they finish.
+        list(_flow_threads().map(one_row, rows))
+    else:
+        for i in rows:
+            one_row(i)
     return rgb_flow, tactile_flow
+
+
+@functools.lru_cache(maxsize=1)
+def _flow_threads() -> concurrent.futures.ThreadPoolExecutor:
+    """One pool per process for the host flow, as wide as the cores this process may use."""
+    return concurrent.futures.ThreadPoolExecutor(
+        max_workers=len(os.sched_getaffinity(0)), thread_name_prefix="stream-flow"
+    )
 
 
 def pair_flow(
@@ -383,8 +422,11 @@ def update(
     )
     edges = jnp.asarray(config.stiffness_edges, jnp.float32)
     stiffness_bin = classify(pred["stiffness"], edges)
-    vote = in_contact.astype(jnp.int32)
-    log_stiffness = jnp.where(in_contact, jnp.log(jnp.maximum(pred["stiffness"], 1e-30)), 0.0)
+    voting = in_contact
+    if config.vote_frames is not None:  # frame t = onset.t - 1 votes while t - c < vote_frames
+        voting &= state.onset.t - 1 - state.onset.onset < config.vote_frames
+    vote = voting.astype(jnp.int32)
+    log_stiffness = jnp.where(voting, jnp.log(jnp.maximum(pred["stiffness"], 1e-30)), 0.0)
     state = state.replace(
         mass_votes=state.mass_votes
         + vote * jax.nn.one_hot(pred["mass_class"], N_CLASSES, dtype=jnp.int32),
