@@ -106,20 +106,24 @@ def hold_from_length(n_frames: int) -> float:
     return (n_frames - teleop.LEAD_FRAMES) / 30.0
 
 
-def train_method(options, preset, method, data, val, data_fp, log) -> dict:
+def train_method(
+    options, preset, method, data, val, data_fp, log, *, folder=None, model=None, train=None
+) -> dict:
     """Train (or resume, or reload) one method's seeds; returns per-seed controller variables
-    and the training record."""
+    and the training record. folder: where its checkpoints and train.json go (default
+    options.out / method); model, train: PolicyConfig and PolicyTrainConfig fields to replace
+    (a hyper-parameter sweep's value)."""
     from vitacphys_jax import training_loop
     from vitacphys_jax.policy import config as pcfg
     from vitacphys_jax.policy import training
 
-    cfg = pcfg.policy_preset(preset, method=method)
+    cfg = pcfg.policy_preset(preset, method=method, **(model or {}))
     overrides = {} if options.steps is None else {"steps": options.steps}
     if options.steps is not None:
         warm = pcfg.policy_train_preset(preset).warmup_steps
         overrides["warmup_steps"] = min(warm, options.steps // 10)
-    tc = pcfg.policy_train_preset(preset, **overrides)
-    folder = options.out / method
+    tc = pcfg.policy_train_preset(preset, **{**overrides, **(train or {})})
+    folder = options.out / method if folder is None else folder
     record_path = folder / "train.json"
     done = options.resume and record_path.exists()
     t0 = time.time()
@@ -160,7 +164,7 @@ def train_method(options, preset, method, data, val, data_fp, log) -> dict:
     if not done:
         write_json(record_path, record)
     variables = [training.seed_variables(result, i) for i in range(len(options.seeds))]
-    return {"config": cfg, "variables": variables, "record": record}
+    return {"config": cfg, "train_config": tc, "variables": variables, "record": record}
 
 
 def trial_plan(object_ids, trials_per_object: int):

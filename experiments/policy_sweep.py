@@ -1,0 +1,206 @@
+"""One hyper-parameter of the grasping policy swept on validation demonstrations (issue: the
+paper gives no chunk size, KL weight, property noise or execution mode).
+
+    python experiments/policy_sweep.py --data ROBOT_DIR --field chunk --values 10,20,30,60
+        [--preset cpu] [--steps N] [--seeds 0] [--modes ensemble,open_loop] [--out DIR]
+
+Ours (method phys) is trained once per value on the training split of the clean ID
+demonstrations (the grasping experiment's split: `policy_data.split_demonstrations`, 20 % to
+validation), everything else at the preset's settings, and each trained seed is scored on the
+validation demonstrations by the executed-action L1 under each execution mode
+(`vitacphys_jax.policy.offline_eval`: teacher forcing, the closed loop's executor; comparable
+across chunk sizes, unlike the training loop's chunk-entry L1). The test objects' closed-loop
+trials play no part, so the choice does not see them. `--field` is any numeric field of
+`PolicyConfig` (chunk, kl_weight, latent_dim, ...) or `PolicyTrainConfig` (sigma_mass, ...;
+`sigma_all` sets the three property-noise sigmas together). Each value trains in its own folder
+and is resumable (`--resume`); outputs in DIR (default runs/policy-sweep-FIELD): sweep.json
+(per value, mode and seed the score; the choice: the lowest mean), table.md and sweep.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from experiments.grasping_run import VAL_FRACTION, Options, train_method
+from experiments.run_record import device_info, sha256_file, utc_now, write_json, write_text
+
+SIGMA_FIELDS = ("sigma_mass", "sigma_stiffness", "sigma_friction")
+
+
+def field_overrides(field: str, value) -> tuple[dict, dict]:
+    """(PolicyConfig fields, PolicyTrainConfig fields) that set `field` to `value`."""
+    from vitacphys_jax.policy.config import PolicyConfig, PolicyTrainConfig
+
+    if field == "sigma_all":
+        return {}, dict.fromkeys(SIGMA_FIELDS, float(value))
+    for cls, side in ((PolicyConfig, 0), (PolicyTrainConfig, 1)):
+        types = {f.name: f.type for f in dataclasses.fields(cls)}
+        if field in types:
+            cast = int if "int" in str(types[field]) and "float" not in str(types[field]) else float
+            pair = ({field: cast(value)}, {}) if side == 0 else ({}, {field: cast(value)})
+            return pair
+    raise ValueError(
+        f"--field {field!r}: not a field of PolicyConfig or PolicyTrainConfig (nor sigma_all)"
+    )
+
+
+def executions(modes: list[str]):
+    from vitacphys_jax.policy import ensemble
+
+    return {m: ensemble.ExecutionConfig(m) for m in modes}
+
+
+def sweep(options: Options, field: str, values: list, modes: list[str], data, val, data_fp, log):
+    """{"rows": [{"value", "scores" {mode: [per seed]}, "mean" {mode}, "train_s"}], "choice"}."""
+    from vitacphys_jax.policy import offline_eval
+
+    rows = []
+    for value in values:
+        model, train = field_overrides(field, value)
+        value = next(iter({**model, **train}.values()))  # as the config holds it
+        log(f"{field} = {value}: training ours")
+        trained = train_method(
+            options, options.preset, "phys", data, val, data_fp, log,
+            folder=options.out / f"{field}-{value}", model=model, train=train,
+        )  # fmt: skip
+        scores = {}
+        for mode, execution in executions(modes).items():
+            score = offline_eval.make_executed_l1(
+                trained["config"], trained["train_config"], execution
+            )
+            scores[mode] = [float(score(v, val)) for v in trained["variables"]]
+        rows.append(
+            {
+                "value": value,
+                "scores": scores,
+                "mean": {m: float(np.mean(s)) for m, s in scores.items()},
+                "train_s": trained["record"]["train_s"],
+            }
+        )
+        log(f"  validation executed-action L1: {rows[-1]['mean']}")
+    best = min(
+        ((r["mean"][m], r["value"], m) for r in rows for m in modes), key=lambda x: x[0]
+    )
+    return {"rows": rows, "choice": {"value": best[1], "mode": best[2], "score": best[0]}}
+
+
+def table_markdown(field: str, result: dict, modes: list[str]) -> str:
+    head = f"| {field} | " + " | ".join(f"{m} (val L1)" for m in modes) + " | train s |"
+    lines = [head, "|---:|" + "---:|" * (len(modes) + 1)]
+    for r in result["rows"]:
+        cells = []
+        for m in modes:
+            s = r["scores"][m]
+            spread = f" ± {np.std(s, ddof=1):.4f}" if len(s) > 1 else ""
+            cells.append(f"{r['mean'][m]:.4f}{spread}")
+        lines.append(f"| {r['value']} | " + " | ".join(cells) + f" | {r['train_s']:.0f} |")
+    c = result["choice"]
+    choice = (
+        f"Choice (lowest validation executed-action L1): {field} = {c['value']}, "
+        f"execution {c['mode']} ({c['score']:.4f})."
+    )
+    lines += ["", choice]
+    return "\n".join(lines) + "\n"
+
+
+def plot(field: str, result: dict, modes: list[str], path: Path) -> None:
+    from experiments.plots import plt, save_figure
+
+    fig, ax = plt.subplots(figsize=(6, 4), layout="constrained")
+    x = [r["value"] for r in result["rows"]]
+    for m in modes:
+        mean = [r["mean"][m] for r in result["rows"]]
+        ax.plot(x, mean, marker="o", label=m)
+        for xv, r in zip(x, result["rows"]):
+            ax.scatter([xv] * len(r["scores"][m]), r["scores"][m], s=8, alpha=0.5)
+    ax.set_xlabel(field)
+    ax.set_ylabel("validation executed-action L1 (normalised)")
+    ax.set_title(f"ours: {field} on validation demonstrations")
+    ax.legend()
+    save_figure(fig, path)
+
+
+def run(options: Options, field: str, values: list, modes: list[str]) -> dict:
+    from data_pipeline import policy_data
+    from experiments.default_data import enable_compilation_cache
+
+    enable_compilation_cache()
+    log = (lambda text: print(text, flush=True)) if options.progress else (lambda text: None)
+    options.out.mkdir(parents=True, exist_ok=True)
+    episodes = policy_data.read_policy_episodes(options.data)
+    train_idx, val_idx = policy_data.split_demonstrations(episodes, VAL_FRACTION, seed=0)
+    if not len(val_idx):
+        raise ValueError(f"{options.data}: no validation demonstration (one per object at most)")
+    manifest = Path(options.data) / "manifest.json"
+    data_fp = sha256_file(manifest)[:16] if manifest.exists() else "none"
+    data = policy_data.load_policy_data(options.data, episodes, train_idx)
+    val = policy_data.load_policy_data(options.data, episodes, val_idx)
+    t0 = time.time()
+    result = sweep(options, field, values, modes, data, val, data_fp, log)
+    result.update(
+        {
+            "script": "policy_sweep",
+            "field": field,
+            "modes": modes,
+            "preset": options.preset,
+            "seeds": options.seeds,
+            "steps": options.steps,
+            "data": {"dir_name": Path(options.data).name, "manifest_sha256": data_fp},
+            "n_train": len(train_idx),
+            "n_val": len(val_idx),
+            "device": device_info(),
+            "finished": utc_now(),
+            "wall_s": time.time() - t0,
+        }
+    )
+    write_json(options.out / "sweep.json", result)
+    write_text(options.out / "table.md", table_markdown(field, result, modes))
+    plot(field, result, modes, options.out / "sweep.png")
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python experiments/policy_sweep.py", description=__doc__)
+    p.add_argument("--data", type=Path, required=True, help="robot dataset folder")
+    p.add_argument("--field", required=True, help="PolicyConfig / PolicyTrainConfig field")
+    p.add_argument("--values", required=True, help="comma-separated values")
+    p.add_argument("--modes", default="ensemble,open_loop", help="execution modes to score")
+    p.add_argument("--preset", choices=("tiny", "cpu", "paper"), default=None)
+    p.add_argument("--steps", type=int, help="training steps (default: the preset's)")
+    p.add_argument("--seeds", default="0", help="comma-separated training seeds")
+    p.add_argument("--out", type=Path)
+    p.add_argument("--resume", action="store_true", help="keep finished values, continue")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    import jax
+
+    preset = args.preset or ("paper" if jax.default_backend() == "gpu" else "cpu")
+    modes = [m for m in args.modes.split(",") if m]
+    try:
+        executions(modes)
+        values = [v for v in args.values.split(",") if v]
+        for v in values:
+            field_overrides(args.field, v)
+        options = Options(
+            data=args.data, preset=preset,
+            out=args.out or Path(f"runs/policy-sweep-{args.field}"), methods=("phys",),
+            seeds=[int(s) for s in args.seeds.split(",") if s], trials_per_object=None,
+            steps=args.steps, max_objects=None, hold_s=None, batch=None, resume=args.resume,
+            progress=not args.no_progress,
+        )  # fmt: skip
+        result = run(options, args.field, values, modes)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(table_markdown(args.field, result, modes))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,125 @@
+"""The offline executed-action score against a NumPy replay of the same chunks: temporal
+ensembling written as ACT's weighted mean over the predictions for each frame, open-loop chunks
+as a queue read every n frames."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vitacphys_jax.policy import ensemble, objective, offline_eval
+from vitacphys_jax.policy.config import policy_preset, policy_train_preset
+
+N, T = 2, 9
+LENGTH = np.array([9, 6], np.int32)
+
+
+def numpy_executed(chunks_TkA, mode, coeff=0.01, n_steps=None):
+    t_len, k, _ = chunks_TkA.shape
+    out = []
+    for t in range(t_len):
+        if mode == "ensemble":
+            # predictions for frame t were made at s = t-k+1 .. t; i = 0 is the oldest
+            made = [s for s in range(max(0, t - k + 1), t + 1)]
+            w = np.exp(-coeff * np.arange(len(made)))
+            preds = np.stack([chunks_TkA[s, t - s] for s in made])
+            out.append((w[:, None] * preds).sum(0) / w.sum())
+        else:
+            n = k if n_steps is None else n_steps
+            s = (t // n) * n
+            out.append(chunks_TkA[s, t - s])
+    return np.stack(out)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = policy_preset("tiny")
+    tc = policy_train_preset("tiny")
+    rng = np.random.default_rng(0)
+    data = objective.PolicyData(
+        rgb=jnp.asarray(rng.integers(0, 256, (N, T, 90, 160, 3)), jnp.uint8),
+        proprio=jnp.asarray(rng.normal(size=(N, T, 6)), jnp.float32),
+        action=jnp.asarray(rng.normal(size=(N, T, 6)), jnp.float32),
+        contact_index=jnp.array([3, 2], jnp.int32),
+        props_gt=jnp.array([[2, 7, 1], [0, 1, 2]], jnp.int32),
+        length=jnp.asarray(LENGTH),
+    )
+    mask = np.arange(T)[None] < LENGTH[:, None]
+    norm = objective.fit_normaliser(data.proprio, data.action, mask, None)
+    example = objective.sample_batch(
+        data, np.array([0]), np.array([0]), None, cfg, tc, norm, train=False
+    )
+    st = objective.create_state(jax.random.key(0), cfg, tc, example)
+    variables = {"params": st.params, "batch_stats": st.batch_stats, "normaliser": norm}
+    return cfg, tc, data, variables
+
+
+def test_chunks_are_the_networks_at_every_valid_frame(setup):
+    cfg, tc, data, variables = setup
+    chunks = np.asarray(offline_eval.episode_chunks(variables, data, cfg, tc, batch=4))
+    assert chunks.shape == (N, T, cfg.chunk, 6)
+    for e in range(N):
+        for t in range(LENGTH[e]):
+            b = objective.sample_batch(
+                data, np.array([e]), np.array([t]), None, cfg, tc, variables["normaliser"],
+                train=False,
+            )
+            want = objective.predict(variables["params"], variables["batch_stats"], b, cfg)[0]
+            np.testing.assert_allclose(chunks[e, t], want, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "execution",
+    [
+        ensemble.ExecutionConfig("ensemble", 0.01),
+        ensemble.ExecutionConfig("ensemble", -0.5),
+        ensemble.ExecutionConfig("open_loop", n_action_steps=2),
+        ensemble.ExecutionConfig("open_loop"),
+    ],
+)
+def test_executed_l1_equals_a_numpy_replay(setup, execution):
+    cfg, tc, data, variables = setup
+    chunks = np.asarray(offline_eval.episode_chunks(variables, data, cfg, tc, batch=4))
+    target = np.asarray(objective.normalise_action(variables["normaliser"], data.action))
+    errors = []
+    for e in range(N):
+        n = LENGTH[e]
+        got = np.asarray(offline_eval.executed_actions(jnp.asarray(chunks[e, :n]), execution))
+        want = numpy_executed(chunks[e, :n], execution.mode, execution.coeff,
+                              execution.n_action_steps)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+        errors.append(np.abs(want - target[e, :n]))
+    want_l1 = np.concatenate(errors).mean()
+    got_l1 = offline_eval.make_executed_l1(cfg, tc, execution, batch=4)(variables, data)
+    np.testing.assert_allclose(float(got_l1), want_l1, rtol=1e-5)
+
+
+def test_a_sweep_trains_each_value_and_chooses_the_lowest_validation_score(setup, tmp_path):
+    from experiments import policy_sweep
+    from experiments.grasping_run import Options
+
+    data = setup[2]
+    options = Options(
+        data=tmp_path, preset="tiny", out=tmp_path / "sweep", methods=("phys",), seeds=[0, 1],
+        trials_per_object=None, steps=4, max_objects=None, hold_s=None, batch=None,
+        resume=False, progress=False,
+    )  # fmt: skip
+    modes = ["ensemble", "open_loop"]
+    result = policy_sweep.sweep(options, "chunk", ["2", "4"], modes, data, data, "fp", print)
+    assert [r["value"] for r in result["rows"]] == [2, 4]
+    for r in result["rows"]:
+        assert set(r["scores"]) == set(modes) and all(len(s) == 2 for s in r["scores"].values())
+        record = json.loads((tmp_path / "sweep" / f"chunk-{r['value']}" / "train.json").read_text())
+        assert record["policy_config"]["chunk"] == r["value"]  # each value is what trained
+    best = min((r["mean"][m], r["value"], m) for r in result["rows"] for m in modes)
+    assert (result["choice"]["value"], result["choice"]["mode"]) == best[1:]
+    assert "| 2 |" in policy_sweep.table_markdown("chunk", result, modes)
+    policy_sweep.plot("chunk", result, modes, tmp_path / "sweep.png")
+    assert (tmp_path / "sweep.png").stat().st_size > 0
+    with pytest.raises(ValueError, match="not a field"):
+        policy_sweep.field_overrides("no_such_field", "1")
+    assert policy_sweep.field_overrides("sigma_all", "0.5")[1] == dict.fromkeys(
+        policy_sweep.SIGMA_FIELDS, 0.5
+    )
