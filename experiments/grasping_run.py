@@ -106,6 +106,25 @@ def hold_from_length(n_frames: int) -> float:
     return (n_frames - teleop.LEAD_FRAMES) / 30.0
 
 
+def demonstrations(data_dir, ontology_dir=None):
+    """(episodes, train_idx, val_idx, data_fp) of a robot dataset: its episodes with the labels
+    classed by `ontology_dir`'s ontology.json (None: the dataset's own), the split of the clean ID
+    demonstrations (VAL_FRACTION to validation), and the fingerprint of what a policy trains on
+    (the manifest's digest, and the ontology's where it is not the dataset's own: other property
+    indices are another training)."""
+    from data_pipeline import policy_data
+    from data_pipeline.ontology import ONTOLOGY_FILE, read_ontology
+
+    ontology = None if ontology_dir is None else read_ontology(ontology_dir)
+    episodes = policy_data.read_policy_episodes(data_dir, ontology)
+    train_idx, val_idx = policy_data.split_demonstrations(episodes, VAL_FRACTION, seed=0)
+    manifest = Path(data_dir) / "manifest.json"
+    data_fp = sha256_file(manifest)[:16] if manifest.exists() else "none"
+    if ontology_dir is not None:
+        data_fp += f"+ontology:{sha256_file(Path(ontology_dir) / ONTOLOGY_FILE)[:16]}"
+    return episodes, train_idx, val_idx, data_fp
+
+
 def train_method(
     options, preset, method, data, val, data_fp, log, *, folder=None, model=None, train=None
 ) -> dict:
@@ -446,12 +465,10 @@ def run(options: Options) -> dict:
         data_dir, _, _ = ensure_dataset(ROBOT_DEFAULT, "robot-default", options.progress, log)
     options.out.mkdir(parents=True, exist_ok=True)
 
-    from data_pipeline.ontology import ONTOLOGY_FILE, read_ontology
+    from data_pipeline.ontology import ONTOLOGY_FILE
 
-    ontology = None if options.ontology is None else read_ontology(options.ontology)
-    episodes = policy_data.read_policy_episodes(data_dir, ontology)
+    episodes, train_idx, val_idx, data_fp = demonstrations(data_dir, options.ontology)
     specs = object_specs(episodes)
-    train_idx, val_idx = policy_data.split_demonstrations(episodes, VAL_FRACTION, seed=0)
     hold_s = options.hold_s or hold_from_length(int(episodes.length.max()))
     object_ids = list(episodes.objects.object_id)[: options.max_objects]
     if options.predictor is not None and "phys" not in options.methods:
@@ -461,10 +478,6 @@ def run(options: Options) -> dict:
         if options.predictor is not None
         else None
     )
-    manifest = Path(data_dir) / "manifest.json"
-    data_fp = sha256_file(manifest)[:16] if manifest.exists() else "none"
-    if options.ontology is not None:  # other property indices: another training
-        data_fp += f"+ontology:{sha256_file(options.ontology / ONTOLOGY_FILE)[:16]}"
     config = {
         "script": "grasping",
         "created": utc_now(),

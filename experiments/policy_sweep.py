@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.grasping_run import VAL_FRACTION, Options, train_method
-from experiments.run_record import device_info, sha256_file, utc_now, write_json, write_text
+from experiments.grasping_run import Options, demonstrations, train_method
+from experiments.run_record import device_info, utc_now, write_json, write_text
 
 SIGMA_FIELDS = ("sigma_mass", "sigma_stiffness", "sigma_friction")
 
@@ -40,10 +40,13 @@ def field_overrides(field: str, value) -> tuple[dict, dict]:
     if field == "sigma_all":
         return {}, dict.fromkeys(SIGMA_FIELDS, float(value))
     for cls, side in ((PolicyConfig, 0), (PolicyTrainConfig, 1)):
-        types = {f.name: f.type for f in dataclasses.fields(cls)}
-        if field in types:
-            cast = int if "int" in str(types[field]) and "float" not in str(types[field]) else float
-            pair = ({field: cast(value)}, {}) if side == 0 else ({}, {field: cast(value)})
+        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+        if field in defaults:
+            # the field's default says its type (bool is an int: not a swept number)
+            kind = type(defaults[field])
+            if kind not in (int, float):
+                raise ValueError(f"--field {field!r}: not a numeric field ({kind.__name__})")
+            pair = ({field: kind(value)}, {}) if side == 0 else ({}, {field: kind(value)})
             return pair
     raise ValueError(
         f"--field {field!r}: not a field of PolicyConfig or PolicyTrainConfig (nor sigma_all)"
@@ -133,12 +136,9 @@ def run(options: Options, field: str, values: list, modes: list[str]) -> dict:
     enable_compilation_cache()
     log = (lambda text: print(text, flush=True)) if options.progress else (lambda text: None)
     options.out.mkdir(parents=True, exist_ok=True)
-    episodes = policy_data.read_policy_episodes(options.data)
-    train_idx, val_idx = policy_data.split_demonstrations(episodes, VAL_FRACTION, seed=0)
+    episodes, train_idx, val_idx, data_fp = demonstrations(options.data, options.ontology)
     if not len(val_idx):
         raise ValueError(f"{options.data}: no validation demonstration (one per object at most)")
-    manifest = Path(options.data) / "manifest.json"
-    data_fp = sha256_file(manifest)[:16] if manifest.exists() else "none"
     data = policy_data.load_policy_data(options.data, episodes, train_idx)
     val = policy_data.load_policy_data(options.data, episodes, val_idx)
     t0 = time.time()
@@ -174,6 +174,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--preset", choices=("tiny", "cpu", "paper"), default=None)
     p.add_argument("--steps", type=int, help="training steps (default: the preset's)")
     p.add_argument("--seeds", default="0", help="comma-separated training seeds")
+    p.add_argument(
+        "--ontology",
+        type=Path,
+        metavar="DATA_DIR",
+        help="class the objects' labels with DATA_DIR/ontology.json, as grasping.py --ontology",
+    )
     p.add_argument("--out", type=Path)
     p.add_argument("--resume", action="store_true", help="keep finished values, continue")
     p.add_argument("--no-progress", action="store_true")
@@ -192,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
             out=args.out or Path(f"runs/policy-sweep-{args.field}"), methods=("phys",),
             seeds=[int(s) for s in args.seeds.split(",") if s], trials_per_object=None,
             steps=args.steps, max_objects=None, hold_s=None, batch=None, resume=args.resume,
-            progress=not args.no_progress,
+            progress=not args.no_progress, ontology=args.ontology,
         )  # fmt: skip
         result = run(options, args.field, values, modes)
     except ValueError as error:

@@ -120,6 +120,9 @@ def test_a_sweep_trains_each_value_and_chooses_the_lowest_validation_score(setup
     assert (tmp_path / "sweep.png").stat().st_size > 0
     with pytest.raises(ValueError, match="not a field"):
         policy_sweep.field_overrides("no_such_field", "1")
+    with pytest.raises(ValueError, match="not a numeric field"):
+        policy_sweep.field_overrides("method", "act")
+    assert policy_sweep.field_overrides("kl_weight", "3")[0] == {"kl_weight": 3.0}
     assert policy_sweep.field_overrides("sigma_all", "0.5")[1] == dict.fromkeys(
         policy_sweep.SIGMA_FIELDS, 0.5
     )
