@@ -29,7 +29,7 @@ def host(x):
 
 
 f = jax.jit(lambda x: jax.pure_callback(host, jax.ShapeDtypeStruct((3,), jnp.float32), x) + 1)
-out = f(jnp.ones(3, jnp.float32))
+out = jax.block_until_ready(f(jnp.ones(3, jnp.float32)))  # dispatch is asynchronous
 print(json.dumps({"out": [float(v) for v in out], "calls": len(calls)}))
 """
 

@@ -105,7 +105,11 @@ def test_vmapped_pair_flow_gives_the_host_the_batch_and_skips_rows():
     cached = jax.config.jax_enable_compilation_cache
     jax.config.update("jax_enable_compilation_cache", False)
     try:
-        rf, tf = jax.jit(jax.vmap(one_pair))(rgb[:3], rgb[2:5], tactile[:3], tactile[2:5], needed)
+        # Dispatch is asynchronous: without the block the host may not have run yet when the
+        # count is read (seen on a loaded 2-core machine).
+        rf, tf = jax.block_until_ready(
+            jax.jit(jax.vmap(one_pair))(rgb[:3], rgb[2:5], tactile[:3], tactile[2:5], needed)
+        )
     finally:
         jax.config.update("jax_enable_compilation_cache", cached)
     assert calls == [(3,)]
