@@ -164,3 +164,39 @@ def test_modality_dropout_zeroes_whole_windows_in_training_only():
     assert cfg.trunk_dropout
     with pytest.raises(Exception, match="dropout"):
         model.apply(variables, batch, True, rngs={}, mutable=["batch_stats"])
+
+
+def test_text_dropout_reaches_only_the_heads_it_names():
+    """With text_dropout_tasks=("stiffness",), friction and mass read as with no text dropout and
+    stiffness as with text dropout for every head (three configurations, the same parameters)."""
+    base = {"dropout_rate": 0.0, "visual_content_dropout": 0.5}
+    cfg_all = model_preset("tiny", text_dropout=0.5, **base)
+    cfg_none = model_preset("tiny", text_dropout=0.0, **base)
+    cfg_stiff = model_preset("tiny", text_dropout=0.5, text_dropout_tasks=("stiffness",), **base)
+    spec = batch_spec(cfg_all, 8)
+    keys = jax.random.split(jax.random.key(1), len(spec))
+    batch = {
+        k: (jax.random.uniform(kk, s.shape) * 255).astype(s.dtype) if s.dtype != jnp.bool_
+        else jnp.ones(s.shape, bool)
+        for kk, (k, s) in zip(keys, spec.items())
+    }
+    variables = ViTacPhys(cfg_all).init(jax.random.key(0), batch)
+
+    def run(cfg):
+        (out, aux), _ = ViTacPhys(cfg).apply(
+            variables, batch, True, rngs={"dropout": jax.random.key(3)}, mutable=["batch_stats"]
+        )
+        return out, aux
+
+    out_all, aux_all = run(cfg_all)
+    out_none, _ = run(cfg_none)
+    out_stiff, _ = run(cfg_stiff)
+    dropped = np.all(np.asarray(aux_all["f_fused"])[:, 2 * cfg_all.model_dim :] == 0, axis=1)
+    assert 0 < dropped.sum() < 8
+    for task in ("mass", "friction"):
+        np.testing.assert_allclose(out_stiff[task], out_none[task], rtol=1e-6, atol=1e-6)
+        # the windows that lost their text read otherwise when every head loses it
+        assert np.all(np.asarray(out_all[task])[dropped] != np.asarray(out_none[task])[dropped])
+    np.testing.assert_allclose(out_stiff["stiffness"], out_all["stiffness"], rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="text_dropout_tasks"):
+        model_preset("tiny", text_dropout_tasks=("colour",))

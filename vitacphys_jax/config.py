@@ -88,6 +88,9 @@ def _positive_float(name: str, value: Any) -> None:
         raise ValueError(f"{name} must be a positive number, got {value!r}")
 
 
+HEAD_TASKS = ("mass", "friction", "stiffness")
+
+
 def _choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
     if value not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {value!r}")
@@ -125,6 +128,11 @@ class ModelConfig:
         network must then also predict from the other streams).
       text_dropout: in training, the probability that a window's gated text features are zeroed
         (likewise).
+      text_dropout_tasks: the heads whose input loses the text when a window's text is dropped
+        (a subset of "mass", "friction", "stiffness"); the other heads always see it. Not in the
+        paper: the text is one description per object, so dropping it guards the heads against
+        reading the object's identity, while friction, which touch tells only together with mass,
+        may need its appearance words in every window.
       tactile_input_scale: "linear" (readings / 255, the paper's) or "log" (log(1 + x) / log 256,
         `encoders.scale_frames`): how the tactile content stream sees the 8-bit maps.
       rnn_unroll: GRU time steps per loop iteration (>= 14 removes the loop). Same numbers; a
@@ -171,6 +179,7 @@ class ModelConfig:
     dropout_rate: float = 0.0
     visual_content_dropout: float = 0.0
     text_dropout: float = 0.0
+    text_dropout_tasks: tuple[str, ...] = ("mass", "friction", "stiffness")
     tactile_input_scale: str = "linear"
     rnn_unroll: int = 1
     space_to_depth_stem: bool = False
@@ -237,6 +246,13 @@ class ModelConfig:
             rate = getattr(self, name)
             if not isinstance(rate, (int, float)) or not 0.0 <= rate < 1.0:
                 raise ValueError(f"{name} must be in [0, 1), got {rate!r}")
+        tasks = self.text_dropout_tasks
+        distinct = isinstance(tasks, tuple) and len(set(tasks)) == len(tasks)
+        if not distinct or not set(tasks) <= set(HEAD_TASKS):
+            raise ValueError(
+                f"text_dropout_tasks must be a tuple of distinct tasks out of {HEAD_TASKS}, "
+                f"got {tasks!r}"
+            )
 
     @property
     def streams(self) -> tuple[str, ...]:

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 
 from vitacphys_jax.batch_spec import validate_batch
-from vitacphys_jax.config import ModelConfig
+from vitacphys_jax.config import HEAD_TASKS, ModelConfig
 from vitacphys_jax.encoders import ModalityEncoder
 from vitacphys_jax.fusion import CrossAttention, GatedText
 from vitacphys_jax.ordinal import Cutpoints
@@ -83,6 +83,7 @@ class TaskHead(nn.Module):
 class Heads(nn.Module):
     """Mass, friction and stiffness heads; float32 on float32 F_fused (B, F).
 
+    `f_BxF`: one input for every head, or a mapping task -> its own input (same shape).
     Returns outputs {"mass", "friction": (B,) scores or (B, 3) logits, "stiffness": (B,)} and
     aux {"mass_cutpoints", "friction_cutpoints": (2,)} for the ordinal head.
     """
@@ -90,16 +91,19 @@ class Heads(nn.Module):
     config: ModelConfig
 
     @nn.compact
-    def __call__(self, f_BxF: jax.Array):
+    def __call__(self, f_BxF: jax.Array | Mapping[str, jax.Array]):
         cfg = self.config
+        inputs = f_BxF if isinstance(f_BxF, Mapping) else {t: f_BxF for t in HEAD_TASKS}
         outputs, aux = {}, {}
         for task in ("mass", "friction"):
             if cfg.head == "ordinal":
-                outputs[task] = TaskHead(cfg.head_hidden, 1, name=task)(f_BxF)[:, 0]
+                outputs[task] = TaskHead(cfg.head_hidden, 1, name=task)(inputs[task])[:, 0]
                 aux[f"{task}_cutpoints"] = Cutpoints(name=f"{task}_cutpoints")()
             else:
-                outputs[task] = TaskHead(cfg.head_hidden, 3, name=task)(f_BxF)
-        outputs["stiffness"] = TaskHead(cfg.head_hidden, 1, name="stiffness")(f_BxF)[:, 0]
+                outputs[task] = TaskHead(cfg.head_hidden, 3, name=task)(inputs[task])
+        outputs["stiffness"] = TaskHead(cfg.head_hidden, 1, name="stiffness")(
+            inputs["stiffness"]
+        )[:, 0]
         return outputs, aux
 
 
@@ -221,21 +225,31 @@ class ViTacPhys(nn.Module):
             b = features["text_key"].shape[0]
             query_F = self.text_query()
             f_vt_BxF = jnp.broadcast_to(query_F, (b, query_F.shape[0]))
+        text_cols = None
         if cfg.uses_text:
             text = self.text(f_vt_BxF, features["text_key"], features["text_value"], text_mask)
             aux["text_attention"], aux["text_gate"] = text["attention"], text["gate"]
             gated_BxP = text["gated"]
-            if train and cfg.text_dropout > 0.0:
-                # Whole windows lose their text (no rescaling), as the visual content may.
-                keep = jax.random.bernoulli(
-                    self.make_rng("dropout"), 1.0 - cfg.text_dropout, (gated_BxP.shape[0], 1)
-                )
-                gated_BxP = gated_BxP * keep
+            width = sum(p.shape[-1] for p in parts)
+            text_cols = (width, width + gated_BxP.shape[-1])
             parts.append(gated_BxP)
         f_fused_BxF = jnp.concatenate(parts, axis=-1)
-        aux["f_fused"] = f_fused_BxF
+        mask_BxF = None
+        if text_cols is not None and train and cfg.text_dropout > 0.0:
+            # Whole windows lose their text (no rescaling), as the visual content may. Drawn
+            # before the F_fused dropout, whose mask commutes with this one.
+            keep_Bx1 = jax.random.bernoulli(
+                self.make_rng("dropout"), 1.0 - cfg.text_dropout, (f_fused_BxF.shape[0], 1)
+            ).astype(f_fused_BxF.dtype)
+            col_F = jnp.arange(f_fused_BxF.shape[-1])
+            mask_BxF = jnp.where((col_F >= text_cols[0]) & (col_F < text_cols[1]), keep_Bx1, 1.0)
+        aux["f_fused"] = f_fused_BxF if mask_BxF is None else f_fused_BxF * mask_BxF
         f_fused_BxF = self.dropout(f_fused_BxF, deterministic=not train)
-        outputs, head_aux = self.heads(f_fused_BxF)
+        inputs = {task: f_fused_BxF for task in HEAD_TASKS}
+        if mask_BxF is not None:
+            for task in cfg.text_dropout_tasks:
+                inputs[task] = f_fused_BxF * mask_BxF
+        outputs, head_aux = self.heads(inputs)
         aux.update(head_aux)
         return outputs, aux
 
