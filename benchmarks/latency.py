@@ -4,8 +4,11 @@ The paper runs both networks as ONNX on a Jetson Orin: 9 ms per predictor infere
 per policy inference. Measured here, per preset (random initialisations: latency does not depend
 on the weights), each as the median and p99 of >= 200 ticks after a warm-up that compiles:
 
-- stream: one `predictor_stream.update` in contact (the new flow pair on the host, the window,
-  the model, the vote), jitted, the JAX model ("jax") or onnxruntime ("onnx");
+- stream: one `predictor_stream.update` in contact, jitted. "jax": the JAX model with the
+  stream's feature cache (the new flow pair on the host, the encoders on the new frame and pair
+  only, the rest of the network on the window's cached features, the vote); "onnx":
+  onnxruntime on the whole window; "jax-uncached" (with --uncached-stream, for comparison): the
+  JAX model on the whole window, its 14 frames and 14 flows re-encoded every tick;
 - model: the predictor alone on one window (jit(make_predict) / an onnxruntime session);
 - flow: the host Farneback of one new pair (wrist image and three pads), the stream's host path;
 - policy: `policy.objective.predict` on one frame (jit) / its onnxruntime session.
@@ -15,7 +18,7 @@ with --ort-threads intra-op threads (default: all cores). Runs unchanged on CPU 
 default device; onnxruntime on the CPU).
 
   python benchmarks/latency.py [--presets tiny,cpu] [--policy-presets tiny,cpu,paper]
-      [--ticks 200] [--warmup 10] [--no-onnx] [--out latency.json]
+      [--ticks 200] [--warmup 10] [--no-onnx] [--uncached-stream] [--out latency.json]
 """
 
 from __future__ import annotations
@@ -67,7 +70,9 @@ def moving_episode(n: int, seed: int = 0):
     return rgb, tactile
 
 
-def predictor_rows(preset: str, ticks: int, warmup: int, onnx: bool, ort_threads) -> list[dict]:
+def predictor_rows(
+    preset: str, ticks: int, warmup: int, onnx: bool, ort_threads, uncached: bool = False
+) -> list[dict]:
     import jax
     import jax.numpy as jnp
 
@@ -95,9 +100,11 @@ def predictor_rows(preset: str, ticks: int, warmup: int, onnx: bool, ort_threads
     config = ps.StreamConfig(stiffness_edges=EDGES)
     text, mask = ps.no_text(cfg.text_dim)
 
-    def stream_row(backend, predict_fn):
+    def stream_row(backend, predict_fn, cache=True):
         step = ps.make_step(predict_fn, config)
-        state = ps.init(text, mask, config)
+        # The state picks the path: make_predict's predict gets the feature cache, onnx_predict
+        # (or no predict) the frame and flow rings and the whole window per tick.
+        state = ps.init(text, mask, config, predict_fn if cache else None)
         frame_no = iter(range(n))
 
         def tick():
@@ -111,6 +118,8 @@ def predictor_rows(preset: str, ticks: int, warmup: int, onnx: bool, ort_threads
         return {"what": "stream", "preset": preset, "backend": backend, **row}
 
     rows.append(stream_row("jax", predict))
+    if uncached:
+        rows.append(stream_row("jax-uncached", predict, cache=False))
     if onnx:
         from vitacphys_jax.deploy import onnx_export as ox
 
@@ -173,6 +182,11 @@ def main(argv=None) -> int:
     parser.add_argument("--ticks", type=int, default=200)
     parser.add_argument("--warmup", type=int, default=10)
     parser.add_argument("--no-onnx", action="store_true")
+    parser.add_argument(
+        "--uncached-stream",
+        action="store_true",
+        help="also time the JAX stream without its feature cache (the whole window per tick)",
+    )
     parser.add_argument("--ort-threads", type=int, default=None)
     # --json: the other benchmarks' spelling of the results file
     parser.add_argument("--out", "--json", default="latency.json")
@@ -185,7 +199,9 @@ def main(argv=None) -> int:
     device = jax.devices()[0]
     rows = [flow_row(args.ticks, args.warmup)]
     for preset in filter(None, args.presets.split(",")):
-        rows += predictor_rows(preset, args.ticks, args.warmup, onnx, args.ort_threads)
+        rows += predictor_rows(
+            preset, args.ticks, args.warmup, onnx, args.ort_threads, args.uncached_stream
+        )
         print(f"predictor {preset} done", flush=True)
     for preset in filter(None, args.policy_presets.split(",")):
         rows += policy_rows(preset, args.ticks, args.warmup, onnx, args.ort_threads)
@@ -200,9 +216,9 @@ def main(argv=None) -> int:
         "rows": rows,
     }
     print(f"\ndevice {record['device']}, {record['cpu_count']} CPU cores, JAX {jax.__version__}")
-    print(f"{'what':<22} {'preset':<7} {'backend':<8} {'median ms':>10} {'p99 ms':>9}")
+    print(f"{'what':<22} {'preset':<7} {'backend':<12} {'median ms':>10} {'p99 ms':>9}")
     for r in rows:
-        print(f"{r['what']:<22} {r['preset']:<7} {r['backend']:<8} {r['median_ms']:>10.2f} "
+        print(f"{r['what']:<22} {r['preset']:<7} {r['backend']:<12} {r['median_ms']:>10.2f} "
               f"{r['p99_ms']:>9.2f}")
     with open(args.out, "w") as f:
         json.dump(record, f, indent=1)

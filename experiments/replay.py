@@ -5,9 +5,11 @@
 
 The episode (data_pipeline's format, DIR/episodes/<id>.hdf5) is read with data_pipeline's
 reader; its frames go one by one through `vitacphys_jax.deploy.predictor_stream` (checked,
-jitted), at 30 Hz pacing with --realtime or as fast as possible. Contact comes from the stream's
-own detector, not from the file's contact_index (both are reported). Labels come from the dataset
-folder's objects.csv and ontology.json (the stiffness bins too).
+jitted), at 30 Hz pacing with --realtime or as fast as possible. The jax backend runs the stream
+with its feature cache (each frame and flow pair encoded once), the onnx one on whole windows.
+Contact comes from the stream's own detector, not from the file's contact_index (both are
+reported). Labels come from the dataset folder's objects.csv and ontology.json (the stiffness
+bins too).
 
 Text prior: by default the episode's text features from the dataset's text cache
 (`data_pipeline.text_cache.ensure_text_features`, with the describer the run was trained with);
@@ -151,8 +153,9 @@ def main(argv=None) -> int:
     predictor = load_predictor(args.run, args.seed, row=args.row)
     config = ps.StreamConfig.from_ontology(ontology)
     text, text_mask = text_prior(args, dataset_dir, episode_id, predictor.model_cfg, args.run)
-    step = ps.make_checked_step(ps.make_step(make_predict_backend(args.backend, predictor), config))
-    state = ps.init(text, text_mask, config)
+    backend = make_predict_backend(args.backend, predictor)
+    step = ps.make_checked_step(ps.make_step(backend, config))
+    state = ps.init(text, text_mask, config, backend)  # jax: the feature cache; onnx: windows
 
     rgb, tactile = episode["rgb"], episode["tactile"]
     T = rgb.shape[0]

@@ -1,7 +1,8 @@
 """The streaming predictor: its window equals the offline gather's at every frame, its flows equal
 the flow cache's, voting against a NumPy count, vmapped trials against single ones, the checks of
-bad frames. (The tiny model in the stream against `make_predict` on the offline windows:
-tests/test_replay.py, which compiles that stream anyway.)"""
+bad frames, on states without the feature cache. (The tiny model in the stream against
+`make_predict` on the offline windows: tests/test_replay.py, which compiles that stream anyway,
+and tests/test_stream_feature_cache.py for the cached path against the whole window.)"""
 
 import collections
 import dataclasses

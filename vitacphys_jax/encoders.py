@@ -267,6 +267,12 @@ class ModalityEncoder(nn.Module):
     (a "dropout" rng is then needed). `input_scale`: how frames become floats (`scale_frames`).
     `pooled_inputs`: frames and flow arrive as `pool_content` / `pool_motion` made them (float32,
     pooled by `downscale`), so the encoder does not scale or pool them again.
+
+    The call is three pieces, also usable alone (`method=`): `encode_content` and
+    `encode_motion`, the per-step streams (B, T, ...) -> (B, T, stream_dim), and `fuse`, the
+    rest. A stream encodes every step on its own (its batch norms run on their running
+    statistics outside training), so a step's features do not depend on the other steps of the
+    window: the streaming predictor encodes each frame and flow pair once and keeps the features.
     """
 
     use_content: bool
@@ -286,8 +292,7 @@ class ModalityEncoder(nn.Module):
     input_scale: str = "linear"
     pooled_inputs: bool = False
 
-    @nn.compact
-    def __call__(self, frames: jax.Array | None, flow: jax.Array | None, train: bool) -> jax.Array:
+    def setup(self):
         if not (self.use_content or self.use_motion):
             raise ValueError("a modality encoder needs at least one of its two streams")
         stream = functools.partial(
@@ -301,30 +306,62 @@ class ModalityEncoder(nn.Module):
             self.fused_batch_norm,
             self.max_pool_block_gradient,
         )
+        # The attribute names are the parameter names of the compact form this replaced
+        # ("content", "motion", "proj", "gru"), so that existing checkpoints load.
+        if self.use_content:
+            self.content = stream()
+        if self.use_motion:
+            self.motion = stream()
+        self.proj = nn.Dense(self.model_dim, dtype=self.dtype)
+        # The cell is the encoder's child "gru" (nn.RNN holds no parameters of its own).
+        self.gru = nn.GRUCell(self.model_dim, dtype=self.dtype, param_dtype=jnp.float32)
+        self.rnn = nn.RNN(self.gru, unroll=self.rnn_unroll)
+
+    def encode_content(self, frames_BxTxHxWxC: jax.Array, train: bool = False) -> jax.Array:
+        """The content stream on T frames (uint8, or pooled with `pooled_inputs`): (B, T,
+        stream_dim) in the compute dtype. No content dropout (that is `fuse`'s)."""
+        content = frames_BxTxHxWxC
+        if not self.pooled_inputs:
+            content = pool_content(content, self.downscale, self.input_scale)
+        return self.content(content.astype(self.dtype), train)
+
+    def encode_motion(self, flow_BxTxHxWx2: jax.Array, train: bool = False) -> jax.Array:
+        """The motion stream on T flow fields (pixels, or pooled with `pooled_inputs`): (B, T,
+        stream_dim) in the compute dtype."""
+        motion = flow_BxTxHxWx2
+        if not self.pooled_inputs:
+            motion = pool_motion(motion, self.downscale)
+        return self.motion(motion.astype(self.dtype), train)
+
+    def fuse(
+        self, content_BxTxS: jax.Array | None, motion_BxTxS: jax.Array | None, train: bool = False
+    ) -> jax.Array:
+        """From the streams' features (None exactly for a removed stream) to F (B, T, model_dim)
+        float32: content dropout in training, concatenation, projection, GRU."""
+        if (content_BxTxS is None) == self.use_content or (motion_BxTxS is None) == self.use_motion:
+            raise ValueError(
+                f"the encoder has content={self.use_content}, motion={self.use_motion}: pass "
+                "features for exactly those streams"
+            )
         parts = []
         if self.use_content:
-            # Dropped before the ResNet, not after: identical result, a fifteenth less work.
-            content = frames[:, 1:]
-            if not self.pooled_inputs:
-                content = pool_content(content, self.downscale, self.input_scale)
-            content = content.astype(self.dtype)
-            content_BxTxC = stream(name="content")(content, train)
             if train and self.content_dropout > 0.0:
                 # Whole windows lose their content features (no rescaling): the joint projection
                 # must then predict from the motion stream and the other modality alone.
                 keep = jax.random.bernoulli(
-                    self.make_rng("dropout"), 1.0 - self.content_dropout, (content.shape[0], 1, 1)
+                    self.make_rng("dropout"),
+                    1.0 - self.content_dropout,
+                    (content_BxTxS.shape[0], 1, 1),
                 )
-                content_BxTxC = content_BxTxC * keep.astype(content_BxTxC.dtype)
-            parts.append(content_BxTxC)
+                content_BxTxS = content_BxTxS * keep.astype(content_BxTxS.dtype)
+            parts.append(content_BxTxS)
         if self.use_motion:
-            motion = flow if self.pooled_inputs else pool_motion(flow, self.downscale)
-            parts.append(stream(name="motion")(motion.astype(self.dtype), train))
-        z_BxTxD = nn.Dense(self.model_dim, dtype=self.dtype, name="proj")(
-            jnp.concatenate(parts, axis=-1)
-        )
-        gru = nn.RNN(
-            nn.GRUCell(self.model_dim, dtype=self.dtype, param_dtype=jnp.float32, name="gru"),
-            unroll=self.rnn_unroll,
-        )
-        return gru(z_BxTxD).astype(jnp.float32)
+            parts.append(motion_BxTxS)
+        z_BxTxD = self.proj(jnp.concatenate(parts, axis=-1))
+        return self.rnn(z_BxTxD).astype(jnp.float32)
+
+    def __call__(self, frames: jax.Array | None, flow: jax.Array | None, train: bool) -> jax.Array:
+        # Dropped before the ResNet, not after: identical result, a fifteenth less work.
+        content = self.encode_content(frames[:, 1:], train) if self.use_content else None
+        motion = self.encode_motion(flow, train) if self.use_motion else None
+        return self.fuse(content, motion, train)

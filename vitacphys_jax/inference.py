@@ -37,7 +37,7 @@ from vitacphys_jax.predictor import ViTacPhys
 Predict = Callable[[Mapping[str, Any], Mapping[str, jax.Array]], dict]
 
 
-def make_predict(model_cfg: ModelConfig) -> Predict:
+def make_predict(model_cfg: ModelConfig) -> ModelPredict:
     """Pure `predict(variables, batch) -> predictions` of one model (jit it for speed).
 
     variables: "params", "batch_stats" (the Flax collections) and "normalizer" (a
@@ -46,28 +46,96 @@ def make_predict(model_cfg: ModelConfig) -> Predict:
     predictions: "mass_class", "friction_class" (B,) int32 (ordinal: the paper's cutpoint rule;
     ce: argmax), "mass_probs", "friction_probs" (B, 3) float32, "stiffness" (B,) in N/mm,
     "stiffness_normalized" (B,) (the model's output, on the normaliser's scale).
+
+    The function is a `ModelPredict`, which also has the model's pieces the streaming predictor
+    caches with (`encode_step`, `from_features`).
     """
-    model = ViTacPhys(model_cfg)
+    return ModelPredict(model_cfg)
 
-    def predict(variables: Mapping[str, Any], batch: Mapping[str, jax.Array]) -> dict:
-        outputs, aux = model.apply(
-            {"params": variables["params"], "batch_stats": variables["batch_stats"]}, batch, False
+
+@dataclasses.dataclass(frozen=True)
+class ModelPredict:
+    """`make_predict`'s predict: `predict(variables, batch) -> predictions`, and the same
+    network in two pieces for callers that keep per-step features (the streaming predictor,
+    `vitacphys_jax.deploy.predictor_stream`):
+
+        features_BxS = predict.encode_step(variables, step)            # {stream: (B, S)}
+        predictions = predict.from_features(variables, features_Bx14xS, text, text_mask)
+
+    with S = `model_cfg.stream_dim`. Pure; hashable by its configuration.
+    """
+
+    model_cfg: ModelConfig
+
+    @property
+    def streams(self) -> tuple[str, ...]:
+        """The streams whose features `encode_step` gives and `from_features` reads."""
+        return self.model_cfg.streams
+
+    @property
+    def feature_dim(self) -> int:
+        """S, the width of each stream's per-step features."""
+        return self.model_cfg.stream_dim
+
+    @property
+    def feature_dtype(self):
+        """The dtype of the stream features (the compute dtype: the streams end in a Dense)."""
+        return jnp.bfloat16 if self.model_cfg.compute_dtype == "bfloat16" else jnp.float32
+
+    def _model_variables(self, variables):
+        return {"params": variables["params"], "batch_stats": variables["batch_stats"]}
+
+    def __call__(self, variables: Mapping[str, Any], batch: Mapping[str, jax.Array]) -> dict:
+        outputs, aux = ViTacPhys(self.model_cfg).apply(
+            self._model_variables(variables), batch, False
         )
-        predictions = {}
-        for task in ("mass", "friction"):
-            if model_cfg.head == "ordinal":
-                cut = aux[f"{task}_cutpoints"]
-                probs = ordinal.class_probs(outputs[task], cut, model_cfg.ordinal_scale)
-                classes = ordinal.decode(outputs[task], cut)
-            else:
-                probs = jax.nn.softmax(outputs[task].astype(jnp.float32), axis=-1)
-                classes = jnp.argmax(outputs[task], axis=-1).astype(jnp.int32)
-            predictions[f"{task}_class"], predictions[f"{task}_probs"] = classes, probs
-        predictions["stiffness_normalized"] = outputs["stiffness"]
-        predictions["stiffness"] = denormalize(variables["normalizer"], outputs["stiffness"])
-        return predictions
+        return _predictions(self.model_cfg, variables, outputs, aux)
 
-    return predict
+    def encode_step(
+        self, variables: Mapping[str, Any], step: Mapping[str, jax.Array]
+    ) -> dict[str, jax.Array]:
+        """Per-step stream features {stream: (B, S)} (`ViTacPhys.encode_step`: step holds rgb
+        (B, 90, 160, 3), tactile (B, 180, 40, 1), rgb_flow, tactile_flow (B, H, W, 2), any of
+        them; the streams whose input is present are encoded)."""
+        return ViTacPhys(self.model_cfg).apply(
+            self._model_variables(variables), step, False, method=ViTacPhys.encode_step
+        )
+
+    def from_features(
+        self,
+        variables: Mapping[str, Any],
+        stream_features: Mapping[str, jax.Array],
+        text: jax.Array | None = None,
+        text_mask: jax.Array | None = None,
+    ) -> dict:
+        """Predictions as `__call__`'s from the windows' stream features {stream: (B, 14, S)}
+        (every stream of `streams`), text (B, 257, D) and text_mask (B, 257)."""
+        outputs, aux = ViTacPhys(self.model_cfg).apply(
+            self._model_variables(variables),
+            stream_features,
+            text,
+            text_mask,
+            False,
+            method=ViTacPhys.from_features,
+        )
+        return _predictions(self.model_cfg, variables, outputs, aux)
+
+
+def _predictions(model_cfg: ModelConfig, variables, outputs, aux) -> dict:
+    """The model's outputs as `make_predict`'s predictions (classes, probabilities, N/mm)."""
+    predictions = {}
+    for task in ("mass", "friction"):
+        if model_cfg.head == "ordinal":
+            cut = aux[f"{task}_cutpoints"]
+            probs = ordinal.class_probs(outputs[task], cut, model_cfg.ordinal_scale)
+            classes = ordinal.decode(outputs[task], cut)
+        else:
+            probs = jax.nn.softmax(outputs[task].astype(jnp.float32), axis=-1)
+            classes = jnp.argmax(outputs[task], axis=-1).astype(jnp.int32)
+        predictions[f"{task}_class"], predictions[f"{task}_probs"] = classes, probs
+    predictions["stiffness_normalized"] = outputs["stiffness"]
+    predictions["stiffness"] = denormalize(variables["normalizer"], outputs["stiffness"])
+    return predictions
 
 
 class Predictor(NamedTuple):
@@ -77,7 +145,7 @@ class Predictor(NamedTuple):
     1-based epoch whose parameters these are).
     """
 
-    predict: Predict
+    predict: ModelPredict
     variables: dict
     model_cfg: ModelConfig
     info: dict

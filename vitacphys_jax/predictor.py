@@ -11,6 +11,16 @@ projections, plus the text keys and values) and `top` (output projections, pooli
 query and gate, heads). The parameters `top` reads are few, so per-task gradients at the last shared
 layer (GradNorm) need a backward pass through `top` only; see `TOP_PARAM_PATHS`.
 
+Across the other cut, after the per-step streams (each a ResNet and a projection applied to every
+frame or flow field on its own): `encode_streams` gives a window batch's stream features
+{stream: (B, 14, stream_dim)}, `encode_step` those of single frames and flow fields (B, stream_dim),
+and `from_features` runs the rest (joint projections, GRUs, attentions, text, heads) on gathered
+(B, 14, stream_dim) sequences. `__call__` is `from_features(encode_streams(batch))`, and `trunk`
+`trunk_from_features(encode_streams(batch))`: one copy of each piece. The streaming predictor
+(vitacphys_jax.deploy.predictor_stream) encodes each new frame and flow pair once with
+`encode_step` and keeps the features; outside training the streams' batch norms use their running
+statistics, so a step's features do not depend on the rest of its window or batch.
+
 Ablations (`ModelConfig.ablation`): a removed stream is not built, so it is neither computed nor
 parameterised, and its batch key is not read. With one stream of a modality removed, the modality's
 projection takes the other stream alone. `no_text`: no text branch, F_fused = F_vt. `text_only`: no
@@ -31,12 +41,19 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from vitacphys_jax.batch_spec import validate_batch
+from vitacphys_jax.batch_spec import NUM_FLOWS, validate_batch
 from vitacphys_jax.config import ModelConfig
 from vitacphys_jax.encoders import ModalityEncoder
 from vitacphys_jax.fusion import CrossAttention, GatedText
 from vitacphys_jax.ordinal import Cutpoints
 
+# The batch key each stream reads (content: frames 1..14 of the window; motion: its 14 flows).
+STREAM_INPUTS = {
+    "visual_content": "rgb",
+    "visual_motion": "rgb_flow",
+    "tactile_content": "tactile",
+    "tactile_motion": "tactile_flow",
+}
 # Parameters used by `top` (path prefixes in the params tree). Everything else is the trunk's.
 TOP_PARAM_PATHS = (
     ("vt_attention", "out"),
@@ -167,27 +184,71 @@ class ViTacPhys(nn.Module):
         self.dropout = nn.Dropout(cfg.dropout_rate)
         self.heads = Heads(cfg)
 
-    def trunk(self, batch: Mapping[str, jax.Array], train: bool = False):
-        """Everything below the output projections.
+    def _encoder(self, stream: str) -> ModalityEncoder:
+        return self.visual if stream.startswith("visual") else self.tactile
 
-        Returns (features, aux): features {"vt_context", "tv_context": (B, 14, H, d/H),
-        "text_key", "text_value": (B, 257, H', P/H')} (whichever exist), the input of `top`.
+    def encode_streams(
+        self, batch: Mapping[str, jax.Array], train: bool = False
+    ) -> dict[str, jax.Array]:
+        """The per-step stream features of a batch of windows: {stream: (B, 14, stream_dim)} in
+        the compute dtype, for each of `config.streams` (content of sampled frames 1..14, motion
+        of the 14 flow fields). Not validated: `trunk` and `__call__` check the batch first."""
+        features = {}
+        for stream in self.config.streams:
+            x = batch[STREAM_INPUTS[stream]]
+            if stream.endswith("_content"):
+                features[stream] = self._encoder(stream).encode_content(x[:, 1:], train)
+            else:
+                features[stream] = self._encoder(stream).encode_motion(x, train)
+        return features
+
+    def encode_step(
+        self, step: Mapping[str, jax.Array], train: bool = False
+    ) -> dict[str, jax.Array]:
+        """Stream features of single time steps: {stream: (B, stream_dim)}, the rows that
+        `encode_streams` gives for those frames or flow fields within a window.
+
+        step: per-step inputs under the batch's keys without the time axis, rgb (B, 90, 160, 3),
+        tactile (B, 180, 40, 1) uint8, rgb_flow (B, 90, 160, 2), tactile_flow (B, 180, 40, 2)
+        (pooled as the batch's with `pooled_inputs`). Every stream of `config.streams` whose key
+        is present is encoded; a key may be left out to skip its stream (a frame without a new
+        flow pair), and keys of removed streams are not read.
         """
+        features = {}
+        for stream in self.config.streams:
+            key = STREAM_INPUTS[stream]
+            if key not in step:
+                continue
+            x = step[key][:, None]
+            if stream.endswith("_content"):
+                features[stream] = self._encoder(stream).encode_content(x, train)[:, 0]
+            else:
+                features[stream] = self._encoder(stream).encode_motion(x, train)[:, 0]
+        return features
+
+    def trunk_from_features(
+        self,
+        stream_features: Mapping[str, jax.Array],
+        text: jax.Array | None = None,
+        train: bool = False,
+    ):
+        """`trunk` after the streams: from {stream: (B, 14, stream_dim)} (`encode_streams`'s,
+        exactly the streams of `config.streams`) and the text (B, 257, D) (None without text)
+        to (features, aux) as `trunk`'s."""
         cfg = self.config
-        validate_batch(batch, cfg)
+        _check_features(stream_features, cfg)
         features, aux = {}, {}
         if cfg.uses_visual_tactile:
-            streams = cfg.streams
-            f_t = self.tactile(
-                batch["tactile"] if "tactile_content" in streams else None,
-                batch["tactile_flow"] if "tactile_motion" in streams else None,
+            f_t = self.tactile.fuse(
+                stream_features.get("tactile_content"),
+                stream_features.get("tactile_motion"),
                 train,
             )
             aux["tactile_features"] = f_t
             if cfg.uses_visual:
-                f_v = self.visual(
-                    batch["rgb"] if "visual_content" in streams else None,
-                    batch["rgb_flow"] if "visual_motion" in streams else None,
+                f_v = self.visual.fuse(
+                    stream_features.get("visual_content"),
+                    stream_features.get("visual_motion"),
                     train,
                 )
                 # Visual queries attend to tactile keys and values, tactile queries to visual ones.
@@ -200,8 +261,19 @@ class ViTacPhys(nn.Module):
             k_v, v_v = self.tv_attention.keys_values(f_v)
             features["tv_context"], aux["tv_attention"] = self.tv_attention.attend(f_t, k_v, v_v)
         if cfg.uses_text:
-            features["text_key"], features["text_value"] = self.text.keys_values(batch["text"])
+            if text is None:
+                raise ValueError(f"ablation={cfg.ablation!r} reads the text: pass text")
+            features["text_key"], features["text_value"] = self.text.keys_values(text)
         return features, aux
+
+    def trunk(self, batch: Mapping[str, jax.Array], train: bool = False):
+        """Everything below the output projections.
+
+        Returns (features, aux): features {"vt_context", "tv_context": (B, 14, H, d/H),
+        "text_key", "text_value": (B, 257, H', P/H')} (whichever exist), the input of `top`.
+        """
+        validate_batch(batch, self.config)
+        return self.trunk_from_features(self.encode_streams(batch, train), batch.get("text"), train)
 
     def top(
         self, features: Mapping[str, jax.Array], text_mask: jax.Array | None, train: bool = False
@@ -239,8 +311,42 @@ class ViTacPhys(nn.Module):
         aux.update(head_aux)
         return outputs, aux
 
-    def __call__(self, batch: Mapping[str, jax.Array], train: bool = False):
-        features, trunk_aux = self.trunk(batch, train)
-        text_mask = batch["text_mask"] if self.config.uses_text else None
-        outputs, aux = self.top(features, text_mask, train)
+    def from_features(
+        self,
+        stream_features: Mapping[str, jax.Array],
+        text: jax.Array | None = None,
+        text_mask: jax.Array | None = None,
+        train: bool = False,
+    ):
+        """The network after the streams: {stream: (B, 14, stream_dim)} (`encode_streams`'s or
+        gathered rows of `encode_step`'s), text (B, 257, D) and text_mask (B, 257) (None without
+        text) -> (outputs, aux) as `__call__`'s."""
+        features, trunk_aux = self.trunk_from_features(stream_features, text, train)
+        outputs, aux = self.top(features, text_mask if self.config.uses_text else None, train)
         return outputs, {**trunk_aux, **aux}
+
+    def __call__(self, batch: Mapping[str, jax.Array], train: bool = False):
+        validate_batch(batch, self.config)
+        return self.from_features(
+            self.encode_streams(batch, train), batch.get("text"), batch.get("text_mask"), train
+        )
+
+
+def _check_features(stream_features: Mapping[str, jax.Array], cfg: ModelConfig) -> None:
+    """Refuse stream features of other streams or shapes than the configuration's (at trace
+    time, naming the stream)."""
+    if set(stream_features) != set(cfg.streams):
+        raise KeyError(
+            f"stream features of {sorted(stream_features)}; the model with "
+            f"ablation={cfg.ablation!r} reads {sorted(cfg.streams)}"
+        )
+    sizes = set()
+    for stream, x in stream_features.items():
+        if x.ndim != 3 or x.shape[1:] != (NUM_FLOWS, cfg.stream_dim):
+            raise ValueError(
+                f"stream features {stream!r} have shape {tuple(x.shape)}; expected "
+                f"(B, {NUM_FLOWS}, {cfg.stream_dim})"
+            )
+        sizes.add(x.shape[0])
+    if len(sizes) > 1:
+        raise ValueError(f"stream features disagree on the batch size B: {sorted(sizes)}")

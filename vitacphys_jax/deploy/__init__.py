@@ -3,6 +3,8 @@ the policy network and onnxruntime inference (`onnx_export`, needs the `deploy` 
 See docs/deployment.md."""
 
 from vitacphys_jax.deploy.predictor_stream import (
+    FeaturePredict,
+    FeatureRings,
     Frame,
     StreamConfig,
     StreamOutputs,
@@ -16,9 +18,12 @@ from vitacphys_jax.deploy.predictor_stream import (
     pair_flow,
     update,
     window,
+    window_features,
 )
 
 __all__ = [
+    "FeaturePredict",
+    "FeatureRings",
     "Frame",
     "StreamConfig",
     "StreamOutputs",
@@ -32,4 +37,5 @@ __all__ = [
     "pair_flow",
     "update",
     "window",
+    "window_features",
 ]

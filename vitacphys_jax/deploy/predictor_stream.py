@@ -5,25 +5,46 @@ detected contact on, a prediction at every frame from the padded 30-frame queue 
 sampled at stride 2, 14 flow fields), with cumulative temporal voting; the voted classes feed
 the grasping policy's property token. Here that loop is a pure step,
 
-    state = init(text_LD, text_mask_L, config)
+    state = init(text_LD, text_mask_L, config, predict)
     state, outputs = update(variables, state, frame, predict=predict, config=config)
 
 jittable (`make_step`) and vmappable over trials (state and frame with a leading axis,
 variables shared): the same step drives a real rig, the replay of a recorded episode
 (experiments/replay.py) and batched closed-loop rollouts.
 
+Two paths give the same predictions; the state picks one (`init`'s predict):
+- feature cache (a `FeaturePredict`: `inference.make_predict`'s or `load_predictor`'s predict).
+  Each tick brings one new frame and one new flow pair, and the model's per-step streams
+  (a ResNet and a projection per frame or flow field, batch norms on running statistics) see
+  one step at a time, so each frame and each pair is encoded once, at its tick, and its
+  features are kept; the rest of the network (the joint projections, GRUs, attentions, text,
+  heads) runs on the window's 14 + 14 cached steps. Per tick that is 1 frame and 1 pair through
+  each modality's ResNets instead of 14 and 14.
+- whole window (None, or a predict of windows only: `onnx_export.onnx_predict`, a jitted or
+  wrapped function): the frame and flow rings, and `predict(variables, window(state))` every
+  tick, every frame and flow of the window re-encoded.
+
 Per frame (`Frame`: wrist RGB `(90, 160, 3)` uint8, the stacked tactile maps `(180, 40)` uint8,
 a timestamp in float32 seconds):
 
 1. contact: `vitacphys_jax.contact.update`, the detector the dataset generator applies offline;
-   its onset frame is the contact index c.
-2. queue: the frame enters a 30-slot ring (frame i at slot i % 30). The window ending at frame
-   t >= c is exactly `vitacphys_jax.windows`' offline one: sampled frames s_j = max(t - 28 + 2j,
-   c), j = 0..14, and flow_j joining s_j and s_{j+1}: pair (a, a+2) for a = t - 28 + 2j >= c,
-   (c, c+1) for a = c - 1, zero flow below. Every index is in [t - 28, t], so 30 slots suffice.
+   its onset frame is the contact index c (the frame at which it fires, never an earlier one).
+2. queue: the window ending at frame t >= c is exactly `vitacphys_jax.windows`' offline one:
+   sampled frames s_j = max(t - 28 + 2j, c), j = 0..14, and flow_j joining s_j and s_{j+1}:
+   pair (a, a+2) for a = t - 28 + 2j >= c, (c, c+1) for a = c - 1, zero flow below. Every index
+   is in [t - 28, t]. Whole window: the frame enters a 30-slot ring (frame i at slot i % 30).
+   Feature cache: its content features (those of the model's content streams) enter a 30-slot
+   feature ring at slot i % 30, from contact on (a window reads frames >= c only, so nothing
+   is encoded before contact); the raw frame goes to a 2-slot ring, which is all the next flow
+   pair reads (frame t-2, or c = t-1). The window's content steps are the features of s_1..s_14
+   (the model never encodes s_0's content).
 3. flow: only the newest pair is computed, (t-2, t) once t >= c + 2, (c, c+1) at t = c + 1; pair
    (e-2, e) stays in a 28-slot ring at slot e % 28 (a window reads pair ends t-26..t), (c, c+1)
-   in its own slot. The flow is OpenCV's Farneback on the host (`vitacphys_jax.flow`, the same
+   in its own slot: the flow fields (whole window) or their motion features (feature cache).
+   With the cache, the zero flow's motion features (the window's steps before c + 1) are those
+   encoded at the contact frame itself, which brings no pair: its flow is zero. Without a motion
+   stream in the model, no flow is computed.
+   The flow is OpenCV's Farneback on the host (`vitacphys_jax.flow`, the same
    function and parameters as the training data's flow cache), called through
    `jax.pure_callback` with `vmap_method="broadcast_all"`: under vmap the host gets the whole
    batch of trials in one call and computes only the rows that need a pair this frame.
@@ -31,9 +52,10 @@ a timestamp in float32 seconds):
    (polynomial expansion, pyramid, iterative Gaussian-weighted solve) would have to match it to
    the float16 bit to keep the inputs in distribution; one pair costs a few milliseconds on one
    CPU core (BENCHMARKS.md, "Deployment latency"), well inside a 33 ms tick.
-4. prediction from contact on (skipped, under jit without vmap, before contact): `predict(
-   variables, window)` with a window batch of one (`vitacphys_jax.inference.make_predict`, or an
-   onnxruntime session: `vitacphys_jax.deploy.onnx_export.onnx_predict`).
+4. prediction from contact on (skipped, under jit without vmap, before contact; under vmap it
+   runs and is masked): feature cache, `predict.encode_step` on the new frame and pair, then
+   `predict.from_features` on the window's gathered features (`window_features`); whole window,
+   `predict(variables, window)` with a window batch of one.
 5. voting over the frames since contact (cumulative, never reset within an episode), for the
    first `StreamConfig.vote_frames` of them (30: the windows the predictor was trained on):
    - mass and friction class: the majority of the per-frame classes; a tie goes to the tied class
@@ -47,6 +69,13 @@ a timestamp in float32 seconds):
    - probabilities: the mean of the per-frame probabilities.
    `outputs.props` is the policy's property token `[c, mass, stiffness bin, friction]`
    (`vitacphys_jax.policy.property_token.indices`: UNKNOWN before contact).
+
+State per trial (what a vmapped closed loop multiplies by its batch): whole window, about 4 MB
+(frames 1.5 MB, flows 2.5 MB float16); feature cache, 100 kB of raw frames and S features of
+4 bytes (float32) in 30 slots per stream (28 + 2 for a motion stream), 250 kB for the `paper`
+preset's four streams of S = 512.
+The cached and window paths agree to float32 rounding (the parity tests:
+tests/test_stream_feature_cache.py).
 
 The text prior is an input of `init`: features `(257, D)` float16 and mask `(257,)` bool of the
 pre-contact description, computed once before contact with the same machinery as the training
@@ -67,7 +96,7 @@ import functools
 import itertools
 import os
 from collections.abc import Callable, Mapping
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -91,10 +120,39 @@ from vitacphys_jax.windows import (
 FRAME_SLOTS = QUEUE_LEN  # frame i at slot i % 30; a window reads frames t-28..t
 # Pair (e-2, e) at slot e % 28: a window reads pair ends t-26..t (27 of them).
 FLOW_SLOTS = 2 * N_FLOWS
+# With the feature cache the raw frames serve the flow alone: the new pair starts at t-2 or, at
+# t = c+1, at c = t-1, so frames t-2 and t-1 are all it reads.
+CACHED_FRAME_SLOTS = STRIDE
 RGB_FLOW_SHAPE = (*RGB_HW3[:2], 2)
 TACTILE_FLOW_SHAPE = (*TACTILE_HW, 2)
+PREDICTION_KEYS = ("mass_class", "friction_class", "mass_probs", "friction_probs", "stiffness")
 
 Predict = Callable[[Any, Mapping[str, jax.Array]], Mapping[str, jax.Array]]
+
+
+@runtime_checkable
+class FeaturePredict(Protocol):
+    """A predict that the stream can cache per-step features for
+    (`vitacphys_jax.inference.ModelPredict`, what `make_predict` and `load_predictor` give).
+
+    streams: the stream names (`ModelConfig.streams`); feature_dim: S; feature_dtype: their
+    dtype. encode_step(variables, step) -> {stream: (B, S)} for the streams whose input is in
+    step (rgb `(B, 90, 160, 3)`, tactile `(B, 180, 40, 1)` uint8, rgb_flow `(B, 90, 160, 2)`,
+    tactile_flow `(B, 180, 40, 2)`); from_features(variables, {stream: (B, 14, S)}, text
+    `(B, 257, D)`, text_mask `(B, 257)`) -> the predictions of `predict(variables, window)`.
+    """
+
+    streams: tuple[str, ...]
+    feature_dim: int
+    feature_dtype: Any
+
+    def __call__(self, variables: Any, batch: Mapping[str, jax.Array]) -> Mapping: ...
+
+    def encode_step(self, variables: Any, step: Mapping[str, jax.Array]) -> Mapping: ...
+
+    def from_features(
+        self, variables: Any, stream_features: Mapping, text: Any, text_mask: Any
+    ) -> Mapping: ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,26 +207,50 @@ class Frame(NamedTuple):
 
 
 @struct.dataclass
+class FeatureRings:
+    """The cached stream's per-step encoder features, S = feature_dim wide in the model's
+    compute dtype, by stream name (the model's content streams in `content`, motion streams in
+    the other three; a removed stream has no entry).
+
+    content `(30, S)`: frame i's content features at slot i % 30 (written from contact on: a
+    window reads frames >= c only). motion `(28, S)`: pair (e-2, e)'s motion features at slot
+    e % 28; motion_first `(S,)`: pair (c, c+1)'s; motion_zero `(S,)`: a zero flow field's (the
+    steps of a window before c+1), encoded at the contact frame, which brings no pair.
+    """
+
+    content: dict[str, jax.Array]
+    motion: dict[str, jax.Array]
+    motion_first: dict[str, jax.Array]
+    motion_zero: dict[str, jax.Array]
+
+
+@struct.dataclass
 class StreamState:
-    """Everything the step carries. Frame and flow rings as in the module docstring.
+    """Everything the step carries. Frame, flow and feature rings as in the module docstring.
 
     onset: the contact detector's state (onset.t = frames seen, onset.onset = c or -1).
-    rgb_ring `(30, 90, 160, 3)` uint8, tactile_ring `(30, 180, 40)` uint8;
-    rgb_flow_ring `(28, 90, 160, 2)`, tactile_flow_ring `(28, 180, 40, 2)` float16 (pair (e-2, e)
-    at slot e % 28); rgb_flow_first `(90, 160, 2)`, tactile_flow_first `(180, 40, 2)` float16
-    (pair (c, c+1)); text `(257, D)` float16, text_mask `(257,)` bool;
+    text `(257, D)` float16, text_mask `(257,)` bool;
     mass_votes, friction_votes `(3,)`, bin_votes `(10,)` int32; mass_prob_sum,
     friction_prob_sum `(3,)` float32; log_stiffness_sum `()` float32; n_votes `()` int32;
     last_timestamp `()` float32 (-inf before the first frame).
+
+    Without the feature cache (`features` None): rgb_ring `(30, 90, 160, 3)` uint8,
+    tactile_ring `(30, 180, 40)` uint8 (frame i at slot i % 30); rgb_flow_ring
+    `(28, 90, 160, 2)`, tactile_flow_ring `(28, 180, 40, 2)` float16 (pair (e-2, e) at slot
+    e % 28); rgb_flow_first `(90, 160, 2)`, tactile_flow_first `(180, 40, 2)` float16 (pair
+    (c, c+1)).
+    With it (`features` a `FeatureRings`): rgb_ring `(2, 90, 160, 3)`, tactile_ring
+    `(2, 180, 40)` uint8 (frames t-2 and t-1, for the next flow pair); the flow rings None.
     """
 
     onset: contact.OnsetState
     rgb_ring: jax.Array
     tactile_ring: jax.Array
-    rgb_flow_ring: jax.Array
-    tactile_flow_ring: jax.Array
-    rgb_flow_first: jax.Array
-    tactile_flow_first: jax.Array
+    rgb_flow_ring: jax.Array | None
+    tactile_flow_ring: jax.Array | None
+    rgb_flow_first: jax.Array | None
+    tactile_flow_first: jax.Array | None
+    features: FeatureRings | None
     text: jax.Array
     text_mask: jax.Array
     mass_votes: jax.Array
@@ -218,11 +300,16 @@ class StreamOutputs(NamedTuple):
 # ------------------------------------------------------------------------------------ state
 
 
-def init(text_LD, text_mask_L, config: StreamConfig) -> StreamState:
+def init(text_LD, text_mask_L, config: StreamConfig, predict: Predict | None = None) -> StreamState:
     """The state before an episode's first frame.
 
     text_LD `(257, D)` float16 and text_mask_L `(257,)` bool: the episode's pre-contact text
     features (see the module docstring); for a model without text, zeros and a mask of False.
+    predict: the predict the state will be stepped with. A `FeaturePredict` (`make_predict`'s,
+    `load_predictor`'s) gets the feature cache: the state keeps per-step encoder features and
+    the step encodes each frame and flow pair once. None, or a predict of whole windows only
+    (`onnx_export.onnx_predict`, a wrapped or jitted function), gets the frame and flow rings,
+    and every step runs the predict on the whole window.
     """
     text_LD = jnp.asarray(text_LD, jnp.float16)
     text_mask_L = jnp.asarray(text_mask_L, bool)
@@ -231,25 +318,72 @@ def init(text_LD, text_mask_L, config: StreamConfig) -> StreamState:
             f"text must be ({TEXT_LEN}, D) and text_mask ({TEXT_LEN},), got "
             f"{tuple(text_LD.shape)} and {tuple(text_mask_L.shape)}"
         )
+    common = {
+        "onset": contact.init(config.contact),
+        "text": text_LD,
+        "text_mask": text_mask_L,
+        "mass_votes": jnp.zeros((N_CLASSES,), jnp.int32),
+        "friction_votes": jnp.zeros((N_CLASSES,), jnp.int32),
+        "bin_votes": jnp.zeros((N_STIFFNESS_BINS,), jnp.int32),
+        "mass_prob_sum": jnp.zeros((N_CLASSES,), jnp.float32),
+        "friction_prob_sum": jnp.zeros((N_CLASSES,), jnp.float32),
+        "log_stiffness_sum": jnp.zeros((), jnp.float32),
+        "n_votes": jnp.zeros((), jnp.int32),
+        "last_timestamp": jnp.full((), -jnp.inf, jnp.float32),
+    }
+    if isinstance(predict, FeaturePredict):
+        _check_cacheable(predict)
+
+        content, motion = _split_streams(predict)
+
+        def zeros(streams, *lead):
+            shape = (*lead, predict.feature_dim)
+            return {s: jnp.zeros(shape, predict.feature_dtype) for s in streams}
+
+        return StreamState(
+            rgb_ring=jnp.zeros((CACHED_FRAME_SLOTS, *RGB_HW3), jnp.uint8),
+            tactile_ring=jnp.zeros((CACHED_FRAME_SLOTS, *TACTILE_HW), jnp.uint8),
+            rgb_flow_ring=None,
+            tactile_flow_ring=None,
+            rgb_flow_first=None,
+            tactile_flow_first=None,
+            features=FeatureRings(
+                content=zeros(content, FRAME_SLOTS),
+                motion=zeros(motion, FLOW_SLOTS),
+                motion_first=zeros(motion),
+                motion_zero=zeros(motion),
+            ),
+            **common,
+        )
     return StreamState(
-        onset=contact.init(config.contact),
         rgb_ring=jnp.zeros((FRAME_SLOTS, *RGB_HW3), jnp.uint8),
         tactile_ring=jnp.zeros((FRAME_SLOTS, *TACTILE_HW), jnp.uint8),
         rgb_flow_ring=jnp.zeros((FLOW_SLOTS, *RGB_FLOW_SHAPE), jnp.float16),
         tactile_flow_ring=jnp.zeros((FLOW_SLOTS, *TACTILE_FLOW_SHAPE), jnp.float16),
         rgb_flow_first=jnp.zeros(RGB_FLOW_SHAPE, jnp.float16),
         tactile_flow_first=jnp.zeros(TACTILE_FLOW_SHAPE, jnp.float16),
-        text=text_LD,
-        text_mask=text_mask_L,
-        mass_votes=jnp.zeros((N_CLASSES,), jnp.int32),
-        friction_votes=jnp.zeros((N_CLASSES,), jnp.int32),
-        bin_votes=jnp.zeros((N_STIFFNESS_BINS,), jnp.int32),
-        mass_prob_sum=jnp.zeros((N_CLASSES,), jnp.float32),
-        friction_prob_sum=jnp.zeros((N_CLASSES,), jnp.float32),
-        log_stiffness_sum=jnp.zeros((), jnp.float32),
-        n_votes=jnp.zeros((), jnp.int32),
-        last_timestamp=jnp.full((), -jnp.inf, jnp.float32),
+        features=None,
+        **common,
     )
+
+
+def _split_streams(predict: FeaturePredict) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(content streams, motion streams) of the predict's model."""
+    content = tuple(s for s in predict.streams if s.endswith("_content"))
+    motion = tuple(s for s in predict.streams if s.endswith("_motion"))
+    return content, motion
+
+
+def _check_cacheable(predict: FeaturePredict) -> None:
+    """Refuse a model whose steps the stream cannot encode from its frames."""
+    cfg = getattr(predict, "model_cfg", None)
+    if cfg is not None and cfg.pooled_inputs:
+        # The stream holds full-size frames; pooled_inputs is a training loop's setting.
+        raise ValueError(
+            "the stream feeds full-size frames, and this model config has pooled_inputs=True "
+            "(a training setting): stream dataclasses.replace(model_cfg, pooled_inputs=False), "
+            "the same parameters"
+        )
 
 
 # ------------------------------------------------------------------------------ host flow
@@ -324,8 +458,23 @@ def pair_flow(
 # --------------------------------------------------------------------------- pure steps
 
 
-def advance(state: StreamState, frame: Frame, config: StreamConfig) -> StreamState:
-    """Take one frame into the queue, the contact detector and the flow rings (no prediction)."""
+class _Taken(NamedTuple):
+    """What `_take_frame` hands on: the frame as the step's dtypes, the newest flow pair
+    (None when not computed; zeros in rows without a pair) and which pair it is."""
+
+    rgb: jax.Array
+    tactile: jax.Array
+    rgb_flow: jax.Array | None
+    tactile_flow: jax.Array | None
+    stride_pair: jax.Array
+    first_pair: jax.Array
+
+
+def _take_frame(
+    state: StreamState, frame: Frame, config: StreamConfig, *, flow: bool = True
+) -> tuple[StreamState, _Taken]:
+    """The frame into the contact detector and the raw frame ring, and the newest flow pair on
+    the host (with `flow`). The flow and feature rings are the caller's."""
     rgb = jnp.asarray(frame.rgb, jnp.uint8)
     tactile = jnp.asarray(frame.tactile, jnp.uint8)
     onset, in_contact = contact.update(state.onset, tactile, config.contact)
@@ -333,48 +482,88 @@ def advance(state: StreamState, frame: Frame, config: StreamConfig) -> StreamSta
     # The newest pair ends at t: (t-2, t) once it lies after contact, (c, c+1) at t = c + 1.
     stride_pair = in_contact & (t - STRIDE >= c)
     first_pair = in_contact & (t == c + 1)
-    prev = jnp.where(stride_pair, t - STRIDE, c) % FRAME_SLOTS
-    rgb_flow, tactile_flow = pair_flow(
-        state.rgb_ring[prev],
-        rgb,
-        state.tactile_ring[prev],
-        tactile,
-        stride_pair | first_pair,
-        config.flow,
-    )
-    slot = t % FLOW_SLOTS
-    return state.replace(
+    slots = state.rgb_ring.shape[0]  # 30, or 2 with the feature cache
+    prev = jnp.where(stride_pair, t - STRIDE, c) % slots
+    rgb_flow = tactile_flow = None
+    if flow:
+        rgb_flow, tactile_flow = pair_flow(
+            state.rgb_ring[prev],
+            rgb,
+            state.tactile_ring[prev],
+            tactile,
+            stride_pair | first_pair,
+            config.flow,
+        )
+    state = state.replace(
         onset=onset,
-        rgb_ring=state.rgb_ring.at[t % FRAME_SLOTS].set(rgb),
-        tactile_ring=state.tactile_ring.at[t % FRAME_SLOTS].set(tactile),
-        rgb_flow_ring=state.rgb_flow_ring.at[slot].set(
-            jnp.where(stride_pair, rgb_flow, state.rgb_flow_ring[slot])
-        ),
-        tactile_flow_ring=state.tactile_flow_ring.at[slot].set(
-            jnp.where(stride_pair, tactile_flow, state.tactile_flow_ring[slot])
-        ),
-        rgb_flow_first=jnp.where(first_pair, rgb_flow, state.rgb_flow_first),
-        tactile_flow_first=jnp.where(first_pair, tactile_flow, state.tactile_flow_first),
+        rgb_ring=state.rgb_ring.at[t % slots].set(rgb),
+        tactile_ring=state.tactile_ring.at[t % slots].set(tactile),
         last_timestamp=jnp.asarray(frame.timestamp, jnp.float32),
     )
+    return state, _Taken(rgb, tactile, rgb_flow, tactile_flow, stride_pair, first_pair)
+
+
+def advance(state: StreamState, frame: Frame, config: StreamConfig) -> StreamState:
+    """Take one frame into the queue, the contact detector and the flow rings (no prediction).
+    For a state without the feature cache (a cached state's rings are written by `update`,
+    which has the model)."""
+    if state.features is not None:
+        raise ValueError(
+            "advance takes a state without the feature cache (its rings need the model): step a "
+            "feature-cache state with update, or init it without predict"
+        )
+    t = state.onset.t
+    state, new = _take_frame(state, frame, config)
+    slot = t % FLOW_SLOTS
+    return state.replace(
+        rgb_flow_ring=state.rgb_flow_ring.at[slot].set(
+            jnp.where(new.stride_pair, new.rgb_flow, state.rgb_flow_ring[slot])
+        ),
+        tactile_flow_ring=state.tactile_flow_ring.at[slot].set(
+            jnp.where(new.stride_pair, new.tactile_flow, state.tactile_flow_ring[slot])
+        ),
+        rgb_flow_first=jnp.where(new.first_pair, new.rgb_flow, state.rgb_flow_first),
+        tactile_flow_first=jnp.where(new.first_pair, new.tactile_flow, state.tactile_flow_first),
+    )
+
+
+def _window_indices(t, c):
+    """The window ending at frame t >= c: sampled frames s_j = max(t - 28 + 2j, c) `(15,)` and
+    the flow starts a_k = t - 28 + 2k `(14,)` (the module docstring's index rules)."""
+    j = jnp.arange(N_SAMPLED, dtype=jnp.int32)
+    frames_J = jnp.maximum(t - (QUEUE_LEN - STRIDE) + STRIDE * j, c)
+    a_K = t - (QUEUE_LEN - STRIDE) + STRIDE * j[:N_FLOWS]
+    return frames_J, a_K
+
+
+def _window_pairs(ring, first, zero, a_K, c):
+    """Flow step k of the window, from a pair ring (slot e % 28 holds pair (e-2, e)): pair
+    (a, a+2) for a_k >= c, the (c, c+1) pair `first` for a_k = c - 1, `zero` below. Works on
+    flow fields and on their features alike: ring `(28, ...)`, first and zero `(...)` ->
+    `(14, ...)`."""
+    stride_K = ring[(a_K + STRIDE) % FLOW_SLOTS]
+    lead = (slice(None),) + (None,) * (ring.ndim - 1)
+    pick, at_first = (a_K >= c)[lead], (a_K == c - 1)[lead]
+    return jnp.where(pick, stride_K, jnp.where(at_first, first[None], zero[None]))
 
 
 def window(state: StreamState) -> dict[str, jax.Array]:
     """The window ending at the newest frame, as a batch of one (docs/architecture.md's keys
     rgb, tactile, rgb_flow, tactile_flow, text, text_mask). Meaningful once in contact (before,
-    it is built as if contact were at the newest frame)."""
+    it is built as if contact were at the newest frame). For a state without the feature cache
+    (a cached state keeps no frame window)."""
+    if state.features is not None:
+        raise ValueError(
+            "a feature-cache state keeps features, not frames: window needs a state made by "
+            "init without a FeaturePredict"
+        )
     t = state.onset.t - 1
     c = jnp.where(state.onset.onset >= 0, state.onset.onset, t)
-    j = jnp.arange(N_SAMPLED, dtype=jnp.int32)
-    frames_J = jnp.maximum(t - (QUEUE_LEN - STRIDE) + STRIDE * j, c) % FRAME_SLOTS
-    a_K = t - (QUEUE_LEN - STRIDE) + STRIDE * j[:N_FLOWS]
+    frames_J, a_K = _window_indices(t, c)
+    frames_J = frames_J % FRAME_SLOTS
 
     def flows(ring, first):
-        stride_K = ring[(a_K + STRIDE) % FLOW_SLOTS]
-        pick = (a_K >= c)[:, None, None, None]
-        at_first = (a_K == c - 1)[:, None, None, None]
-        first_1 = first[None]
-        return jnp.where(pick, stride_K, jnp.where(at_first, first_1, jnp.zeros_like(first_1)))
+        return _window_pairs(ring, first, jnp.zeros_like(first), a_K, c)
 
     return {
         "rgb": state.rgb_ring[frames_J][None],
@@ -384,6 +573,37 @@ def window(state: StreamState) -> dict[str, jax.Array]:
         "text": state.text[None],
         "text_mask": state.text_mask[None],
     }
+
+
+def _write_features(rings: FeatureRings, new_S, t, c, new: _Taken) -> FeatureRings:
+    """Frame t's content features into slot t % 30, and its pair's motion features where the
+    pair goes: slot t % 28 for (t-2, t), `motion_first` for (c, c+1), `motion_zero` at t = c
+    (no pair, so the encoded flow is zero). new_S: {stream: (S,)}."""
+    slot = t % FLOW_SLOTS
+
+    def into_ring(ring, x):
+        return ring.at[slot].set(jnp.where(new.stride_pair, x, ring[slot]))
+
+    return FeatureRings(
+        content={s: r.at[t % FRAME_SLOTS].set(new_S[s]) for s, r in rings.content.items()},
+        motion={s: into_ring(r, new_S[s]) for s, r in rings.motion.items()},
+        motion_first={
+            s: jnp.where(new.first_pair, new_S[s], x) for s, x in rings.motion_first.items()
+        },
+        motion_zero={s: jnp.where(t == c, new_S[s], x) for s, x in rings.motion_zero.items()},
+    )
+
+
+def window_features(rings: FeatureRings, t, c) -> dict[str, jax.Array]:
+    """The stream features of the window ending at frame t >= c, as a batch of one:
+    {stream: (1, 14, S)}, content of sampled frames s_1..s_14, motion of its 14 flow steps, by
+    the index rules of `window`."""
+    frames_J, a_K = _window_indices(t, c)
+    content_K = frames_J[1:] % FRAME_SLOTS  # the first sampled frame's content is never read
+    out = {s: ring[content_K][None] for s, ring in rings.content.items()}
+    for s, ring in rings.motion.items():
+        out[s] = _window_pairs(ring, rings.motion_first[s], rings.motion_zero[s], a_K, c)[None]
+    return out
 
 
 def _vote(votes, mean_probs):
@@ -400,26 +620,89 @@ def update(
     predict: Predict,
     config: StreamConfig,
 ) -> tuple[StreamState, StreamOutputs]:
-    """One frame: `advance`, then from contact on a prediction of `window(state)` and the vote.
+    """One frame: the queue, and from contact on a prediction of the window and the vote.
 
     predict: `predict(variables, batch) -> {"mass_class", "friction_class" (1,) int32,
     "mass_probs", "friction_probs" (1, 3), "stiffness" (1,) N/mm, ...}`
     (`vitacphys_jax.inference.make_predict` or `onnx_export.onnx_predict`).
+    The state picks the path (`init`): with the feature cache, the new frame and flow pair are
+    encoded (`predict.encode_step`) and the rest of the network runs on the window's cached
+    features (`predict.from_features`), which needs a `FeaturePredict`; without it, `advance`
+    and `predict(variables, window(state))`.
     """
-    state = advance(state, frame, config)
-    in_contact = state.onset.onset >= 0
-    batch = window(state)
-    keys = ("mass_class", "friction_class", "mass_probs", "friction_probs", "stiffness")
+    if state.features is None:
+        state = advance(state, frame, config)
+        in_contact = state.onset.onset >= 0
+        batch = window(state)
+
+        def run():
+            return _first_row(predict(variables, batch))
+
+        pred = _unless_before_contact(in_contact, run)
+    else:
+        state, in_contact, pred = _cached_prediction(variables, state, frame, predict, config)
+    return _vote_and_report(state, in_contact, pred, config)
+
+
+def _first_row(predictions: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
+    """The prediction keys of a batch of one, as the step's dtypes."""
+    dtypes = {k: jnp.int32 if k.endswith("_class") else jnp.float32 for k in PREDICTION_KEYS}
+    return {k: jnp.asarray(predictions[k])[0].astype(dtypes[k]) for k in PREDICTION_KEYS}
+
+
+def _unless_before_contact(in_contact, run):
+    """`run()` in contact, zeros of its shapes before (a real skip under jit without vmap)."""
+    shapes = jax.eval_shape(run)
+    return jax.lax.cond(in_contact, run, lambda: _zeros_like(shapes))
+
+
+def _zeros_like(shapes):
+    return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+
+
+def _cached_prediction(variables, state: StreamState, frame: Frame, predict, config):
+    """The feature-cache path of `update`: (state, in_contact, this frame's prediction)."""
+    if not isinstance(predict, FeaturePredict):
+        raise TypeError(
+            f"this state holds the feature cache, which needs a FeaturePredict (make_predict's); "
+            f"got {type(predict).__name__}: init the state without predict for a predict of "
+            "whole windows (e.g. onnx_export.onnx_predict)"
+        )
+    _, motion_streams = _split_streams(predict)
+    # Without a motion stream no flow is read: no host call.
+    state, new = _take_frame(state, frame, config, flow=bool(motion_streams))
+    t, c = state.onset.t - 1, state.onset.onset
+    in_contact = c >= 0
+    step = {"rgb": new.rgb[None], "tactile": new.tactile[None, ..., None]}
+    if motion_streams:
+        # Zero where no pair ends at t (the host leaves those rows zero; this keeps the zero-flow
+        # features at t = c correct whatever computes the flow).
+        has_pair = new.stride_pair | new.first_pair
+        step["rgb_flow"] = jnp.where(has_pair, new.rgb_flow, 0)[None]
+        step["tactile_flow"] = jnp.where(has_pair, new.tactile_flow, 0)[None]
 
     def run():
-        out = predict(variables, batch)
-        dtypes = {k: jnp.int32 if k.endswith("_class") else jnp.float32 for k in keys}
-        return {k: jnp.asarray(out[k])[0].astype(dtypes[k]) for k in keys}
+        # The encoders run on this frame and this pair only: the other 13 steps of each stream
+        # come from the rings, written when their frames and pairs were new.
+        encoded = predict.encode_step(variables, step)
+        rings = _write_features(state.features, {s: x[0] for s, x in encoded.items()}, t, c, new)
+        out = predict.from_features(
+            variables, window_features(rings, t, c), state.text[None], state.text_mask[None]
+        )
+        return rings, _first_row(out)
 
-    shapes = jax.eval_shape(run)
-    pred = jax.lax.cond(
-        in_contact, run, lambda: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-    )
+    # Before contact nothing is encoded (a window reads frames >= c only) and the rings stay.
+    pred_shapes = jax.eval_shape(run)[1]
+
+    def skip():
+        return state.features, _zeros_like(pred_shapes)
+
+    rings, pred = jax.lax.cond(in_contact, run, skip)
+    return state.replace(features=rings), in_contact, pred
+
+
+def _vote_and_report(state: StreamState, in_contact, pred, config: StreamConfig):
+    """This frame's prediction into the vote; (state, outputs)."""
     edges = jnp.asarray(config.stiffness_edges, jnp.float32)
     stiffness_bin = classify(pred["stiffness"], edges)
     voting = in_contact

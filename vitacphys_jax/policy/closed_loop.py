@@ -71,6 +71,10 @@ class PredictorPerception:
     "in_contact" bool.
     predict: `predict(variables, batch)` (`inference.make_predict`); config: the stream's
     (`StreamConfig.from_ontology` of the dataset whose stiffness bins the policy was trained on).
+    `init` gives `make_predict`'s predict the stream's feature cache: per trial and frame the
+    encoders run on the new frame and flow pair only, and a trial's state keeps per-step
+    features instead of the 30-frame and 28-pair rings (about 4 MB of frames and flows per
+    trial otherwise).
     """
 
     predict: predictor_stream.Predict
@@ -87,7 +91,7 @@ class PredictorPerception:
                 f"text must be (B, 257, D) and text_mask (B, 257): got {text_BLD.shape}, "
                 f"{text_mask_BL.shape}"
             )
-        return jax.vmap(lambda t, m: predictor_stream.init(t, m, self.config))(
+        return jax.vmap(lambda t, m: predictor_stream.init(t, m, self.config, self.predict))(
             text_BLD, text_mask_BL
         )
 
