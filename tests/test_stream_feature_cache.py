@@ -1,9 +1,10 @@
-"""The streaming predictor's feature cache: the model's pieces (`encode_streams`, `encode_step`,
-`from_features`) compose to its `__call__`, and the cached stream's per-tick predictions and votes
-equal the whole-window predictor's on the same windows (the offline gather, and the stream
-without the cache), vmapped over trials whose contact comes at different frames, for the full
-model and for one without visual streams. float32 throughout; the cached path sums the same
-terms as the window's batched convolutions, in other groupings, hence the tolerances."""
+"""The streaming predictor's feature cache: the cached stream (the model's `encode_step` and
+`from_features`) gives per-tick predictions and votes equal to the whole-window predictor's on
+the same windows (the offline gather, and the stream without the cache), vmapped over trials
+whose contact comes at different frames, for the full model and for one without visual streams.
+That also checks that the pieces compose to `__call__` (the whole-window predictor's). float32
+throughout; the cached path sums the same terms as the window's batched convolutions, in other
+groupings, hence the tolerances."""
 
 import jax
 import jax.numpy as jnp
@@ -54,43 +55,6 @@ def text_prior(cfg, seed):
     return features, np.arange(257) < 20 + 30 * seed
 
 
-@pytest.mark.parametrize("ablation", ["none", "tactile_only"])
-def test_call_is_the_composition_of_its_pieces(ablation):
-    cfg, variables = tiny(ablation)
-    model = ViTacPhys(cfg)
-    batch = {k: v for k, v in random_batch(1, cfg, 2).items() if k in required_input_keys(cfg)}
-    # The encoders' parameter names are those of checkpoints written before the split.
-    names = {"content", "motion", "proj", "gru"}
-    assert set(variables["params"]["tactile"]) == names
-    assert ("visual" in variables["params"]) == (ablation == "none")
-
-    def pieces(v, b):
-        streams = model.apply(v, b, method=ViTacPhys.encode_streams)
-        one_step = {k: x[:, 3] for k, x in b.items() if k in ("rgb_flow", "tactile_flow")}
-        one_step.update({k: x[:, 4] for k, x in b.items() if k in ("rgb", "tactile")})
-        step = model.apply(v, one_step, method=ViTacPhys.encode_step)
-        out = model.apply(
-            v, streams, b.get("text"), b.get("text_mask"), method=ViTacPhys.from_features
-        )
-        return streams, step, out
-
-    mv = {"params": variables["params"], "batch_stats": variables["batch_stats"]}
-    streams, step, (outputs, aux) = jax.jit(pieces)(mv, batch)
-    want_outputs, want_aux = jax.jit(model.apply)(mv, batch)
-    assert set(streams) == set(cfg.streams) == set(step)
-    # The same operations; XLA may fuse the two programs differently (a float32 ulp or so).
-    jax.tree.map(
-        lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7),
-        (outputs, aux),
-        (want_outputs, want_aux),
-    )
-    for name, x in streams.items():
-        assert x.shape == (2, 14, cfg.stream_dim)
-        # window step k holds frame k + 1's content and flow k's motion: step 3 is frame 4's
-        # and flow 3's, encoded above on their own
-        np.testing.assert_allclose(step[name], x[:, 3], rtol=RTOL, atol=1e-6, err_msg=name)
-
-
 def run_stream(step, state, trials, variables):
     outs = []
     for t in range(T):
@@ -107,6 +71,10 @@ def run_stream(step, state, trials, variables):
 @pytest.mark.parametrize("ablation", ["none", "tactile_only"])
 def test_cached_stream_equals_the_whole_window_predictor(ablation):
     cfg, variables = tiny(ablation)
+    # The encoders' parameter names are those of checkpoints written before the split into
+    # `encode_content`, `encode_motion` and `fuse`.
+    assert set(variables["params"]["tactile"]) == {"content", "motion", "proj", "gru"}
+    assert ("visual" in variables["params"]) == (ablation == "none")
     predict = make_predict(cfg)
     trials = [episode(seed=i, T=T, c=c) for i, c in enumerate(CONTACTS)]
     priors = [text_prior(cfg, i) for i in range(len(trials))]
