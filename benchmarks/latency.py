@@ -8,7 +8,9 @@ on the weights), each as the median and p99 of >= 200 ticks after a warm-up that
   stream's feature cache (the new flow pair on the host, the encoders on the new frame and pair
   only, the rest of the network on the window's cached features, the vote); "onnx":
   onnxruntime on the whole window; "jax-uncached" (with --uncached-stream, for comparison): the
-  JAX model on the whole window, its 14 frames and 14 flows re-encoded every tick;
+  JAX model on the whole window, its 14 frames and 14 flows re-encoded every tick; "stream
+  (no_flow)" (with --no-flow-stream): the cached JAX stream of the same preset without its two
+  flow streams (`ablation=no_flow`), which computes no flow: a tick without the host flow;
 - model: the predictor alone on one window (jit(make_predict) / an onnxruntime session);
 - flow: the host Farneback of one new pair (wrist image and three pads), the stream's host path;
 - policy: `policy.objective.predict` on one frame (jit) / its onnxruntime session.
@@ -18,7 +20,8 @@ with --ort-threads intra-op threads (default: all cores). Runs unchanged on CPU 
 default device; onnxruntime on the CPU).
 
   python benchmarks/latency.py [--presets tiny,cpu] [--policy-presets tiny,cpu,paper]
-      [--ticks 200] [--warmup 10] [--no-onnx] [--uncached-stream] [--out latency.json]
+      [--ticks 200] [--warmup 10] [--no-onnx] [--uncached-stream] [--no-flow-stream]
+      [--out latency.json]
 """
 
 from __future__ import annotations
@@ -70,53 +73,65 @@ def moving_episode(n: int, seed: int = 0):
     return rgb, tactile
 
 
-def predictor_rows(
-    preset: str, ticks: int, warmup: int, onnx: bool, ort_threads, uncached: bool = False
-) -> list[dict]:
-    import jax
-    import jax.numpy as jnp
-
-    from vitacphys_jax.batch_spec import random_batch, required_input_keys
+def stream_timing(predict_fn, variables, cfg, ticks: int, warmup: int, cache: bool = True):
+    """Median and p99 of the jitted stream step in contact on a moving episode. The state picks
+    the path: make_predict's predict gets the feature cache, onnx_predict (or `cache=False`) the
+    frame and flow rings and the whole window per tick."""
     from vitacphys_jax.deploy import predictor_stream as ps
-    from vitacphys_jax.inference import make_predict
-    from vitacphys_jax.normalization import StiffnessNormalizer
-    from vitacphys_jax.predictor import ViTacPhys
-
-    cfg = model_preset(preset, text_dim=TEXT_DIMS[preset])
-    batch = random_batch(0, cfg, 1)
-    inputs = {k: batch[k] for k in ("rgb", "tactile", "rgb_flow", "tactile_flow", "text",
-                                     "text_mask")}
-    v = jax.jit(lambda k: ViTacPhys(cfg).init(k, inputs, train=False))(jax.random.key(0))
-    variables = {"params": v["params"], "batch_stats": v["batch_stats"],
-                 "normalizer": StiffnessNormalizer(jnp.float32(0.0), jnp.float32(1.0))}
-    predict = make_predict(cfg)
-    rows = []
-    jitted = jax.jit(predict)
-    rows.append({"what": "model", "preset": preset, "backend": "jax",
-                 **timed(lambda: jitted(variables, inputs), ticks, warmup)})
 
     n = ticks + warmup + 2
     rgb, tactile = moving_episode(n)
     config = ps.StreamConfig(stiffness_edges=EDGES)
     text, mask = ps.no_text(cfg.text_dim)
+    step = ps.make_step(predict_fn, config)
+    state = ps.init(text, mask, config, predict_fn if cache else None)
+    frame_no = iter(range(n))
+
+    def tick():
+        nonlocal state
+        t = next(frame_no)
+        state, out = step(variables, state, ps.Frame(rgb[t], tactile[t], np.float32(t / 30)))
+        return out
+
+    tick()  # before contact
+    return timed(tick, ticks, warmup)
+
+
+def predictor_rows(
+    preset: str,
+    ticks: int,
+    warmup: int,
+    onnx: bool,
+    ort_threads,
+    uncached: bool = False,
+    ablation: str = "none",
+) -> list[dict]:
+    import jax
+    import jax.numpy as jnp
+
+    from vitacphys_jax.batch_spec import random_batch, required_input_keys
+    from vitacphys_jax.inference import make_predict
+    from vitacphys_jax.normalization import StiffnessNormalizer
+    from vitacphys_jax.predictor import ViTacPhys
+
+    cfg = model_preset(preset, text_dim=TEXT_DIMS[preset], ablation=ablation)
+    batch = random_batch(0, cfg, 1)
+    inputs = {k: batch[k] for k in required_input_keys(cfg)}
+    v = jax.jit(lambda k: ViTacPhys(cfg).init(k, inputs, train=False))(jax.random.key(0))
+    variables = {"params": v["params"], "batch_stats": v["batch_stats"],
+                 "normalizer": StiffnessNormalizer(jnp.float32(0.0), jnp.float32(1.0))}
+    predict = make_predict(cfg)
+    what = "stream" if ablation == "none" else f"stream ({ablation})"
 
     def stream_row(backend, predict_fn, cache=True):
-        step = ps.make_step(predict_fn, config)
-        # The state picks the path: make_predict's predict gets the feature cache, onnx_predict
-        # (or no predict) the frame and flow rings and the whole window per tick.
-        state = ps.init(text, mask, config, predict_fn if cache else None)
-        frame_no = iter(range(n))
+        row = stream_timing(predict_fn, variables, cfg, ticks, warmup, cache)
+        return {"what": what, "preset": preset, "backend": backend, **row}
 
-        def tick():
-            nonlocal state
-            t = next(frame_no)
-            state, out = step(variables, state, ps.Frame(rgb[t], tactile[t], np.float32(t / 30)))
-            return out
-
-        tick()  # before contact
-        row = timed(tick, ticks, warmup)
-        return {"what": "stream", "preset": preset, "backend": backend, **row}
-
+    if ablation != "none":  # another model's stream only (no_flow: the tick without the flow)
+        return [stream_row("jax", predict)]
+    jitted = jax.jit(predict)
+    rows = [{"what": "model", "preset": preset, "backend": "jax",
+             **timed(lambda: jitted(variables, inputs), ticks, warmup)}]
     rows.append(stream_row("jax", predict))
     if uncached:
         rows.append(stream_row("jax-uncached", predict, cache=False))
@@ -187,6 +202,12 @@ def main(argv=None) -> int:
         action="store_true",
         help="also time the JAX stream without its feature cache (the whole window per tick)",
     )
+    parser.add_argument(
+        "--no-flow-stream",
+        action="store_true",
+        help="also time the JAX stream of each preset's model without its flow streams "
+        "(ablation no_flow): the tick without the host flow",
+    )
     parser.add_argument("--ort-threads", type=int, default=None)
     # --json: the other benchmarks' spelling of the results file
     parser.add_argument("--out", "--json", default="latency.json")
@@ -202,6 +223,8 @@ def main(argv=None) -> int:
         rows += predictor_rows(
             preset, args.ticks, args.warmup, onnx, args.ort_threads, args.uncached_stream
         )
+        if args.no_flow_stream:
+            rows += predictor_rows(preset, args.ticks, args.warmup, False, None, ablation="no_flow")
         print(f"predictor {preset} done", flush=True)
     for preset in filter(None, args.policy_presets.split(",")):
         rows += policy_rows(preset, args.ticks, args.warmup, onnx, args.ort_threads)
@@ -216,9 +239,9 @@ def main(argv=None) -> int:
         "rows": rows,
     }
     print(f"\ndevice {record['device']}, {record['cpu_count']} CPU cores, JAX {jax.__version__}")
-    print(f"{'what':<22} {'preset':<7} {'backend':<12} {'median ms':>10} {'p99 ms':>9}")
+    print(f"{'what':<24} {'preset':<7} {'backend':<12} {'median ms':>10} {'p99 ms':>9}")
     for r in rows:
-        print(f"{r['what']:<22} {r['preset']:<7} {r['backend']:<12} {r['median_ms']:>10.2f} "
+        print(f"{r['what']:<24} {r['preset']:<7} {r['backend']:<12} {r['median_ms']:>10.2f} "
               f"{r['p99_ms']:>9.2f}")
     with open(args.out, "w") as f:
         json.dump(record, f, indent=1)

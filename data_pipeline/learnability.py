@@ -345,6 +345,47 @@ def split_probe_rows(
     return per_seed
 
 
+def split_probe_per_object(
+    dataset_dir: str | Path,
+    protocol: str = "held_out_object",
+    seeds: tuple[int, ...] = (0, 1, 2),
+    ood: str = "exclude",
+) -> dict[int, dict[str, dict[str, dict]]]:
+    """The window probes of `split_probe_rows` scored per test object:
+    {seed: {feature set: {object_id: {"windows", "mass_acc", "friction_acc", "stiffness_mape"}}}}
+    (the keys of the run records' per-object metrics), from the same fits on the same splits;
+    single-split protocols only (not object_cv)."""
+    from data_pipeline.splits import make_split
+    from vitacphys_jax import metrics
+
+    if protocol not in OBJECT_PROTOCOLS or protocol == "object_cv":
+        raise ValueError(f"protocol={protocol!r}: per-object probes need one split per seed")
+    xt, xa, ym, yf, groups, stiffness = episode_table(dataset_dir, True)
+    objects = read_objects_table(dataset_dir)
+    features = dict(zip(PROBE_FEATURES, (xt, xa, None)))
+    if xa.shape[-1] == 0:
+        del features["appearance"]
+    out: dict[int, dict[str, dict[str, dict]]] = {}
+    for seed in seeds:
+        split = make_split(protocol, objects, groups, seed, ood)
+        test = split.test
+        out[seed] = {}
+        for name, X in features.items():
+            pred = split_predictions(X, ym, yf, stiffness, split.train, test)
+            per = {}
+            for obj in sorted(set(groups[test])):
+                m = groups[test] == obj
+                rows = test[m]
+                per[str(obj)] = {
+                    "windows": int(m.sum()),
+                    "mass_acc": metrics.accuracy(ym[rows], pred["mass"][m]),
+                    "friction_acc": metrics.accuracy(yf[rows], pred["friction"][m]),
+                    "stiffness_mape": metrics.mape(stiffness[rows], pred["stiffness"][m]),
+                }
+            out[seed][name] = per
+    return out
+
+
 def split_probe(
     dataset_dir: str | Path,
     protocol: str = "held_out_object",

@@ -37,6 +37,7 @@ from experiments import (
     heldout,
     in_distribution,
     one_shot,
+    per_object,
     results_md,
     table2,
     table5,
@@ -116,6 +117,47 @@ def test_heldout_writes_outputs_and_prints_the_table_with_every_column(held):
     assert "train" in results["phases_s"] and "text features" in results["phases_s"]
     history = read(out / "metrics_seed0.json")["history"]
     assert [h["epoch"] for h in history] == [1, 2] and history[0]["val"] is not None
+
+
+def test_per_object_puts_the_network_beside_the_probes_of_the_same_split(held, dataset, tmp_path):
+    from data_pipeline import learnability
+
+    out = tmp_path / "per_object.json"
+    code, stdout, stderr = run(per_object.main, [str(held["out"]), "--data", str(dataset),
+                                                 "--json", str(out)])
+    assert code == 0, stderr
+    result = read(out)
+    assert result["protocol"] == "held_out_object" and result["seeds"] == [0, 1]
+    overall = learnability.split_probe_rows(dataset, "held_out_object", (0, 1), True)
+    for seed in (0, 1):
+        rows = [r for r in result["rows"] if r["seed"] == seed]
+        # the run's own per-object records, object for object
+        recorded = read(held["out"] / f"metrics_seed{seed}.json")["per_object"]
+        assert {r["object"] for r in rows} == set(recorded)
+        for r in rows:
+            assert r["network"] == recorded[r["object"]]
+        # the probes' per-object accuracies, weighted by windows, are their whole-split scores
+        # (the synthetic objects table has no appearance columns: no appearance probe)
+        for name in set(overall) - {"baseline"}:
+            w = np.array([r[name]["windows"] for r in rows], float)
+            for key in ("mass_acc", "friction_acc"):
+                acc = np.array([r[name][key] for r in rows])
+                np.testing.assert_allclose((w * acc).sum() / w.sum(), overall[name][seed][key])
+    for task, key in (("mass", "mass_acc"), ("friction", "friction_acc")):
+        s = result["summary"][task]
+        net = [r["network"][key] >= 0.5 for r in result["rows"]]
+        tact = [r["tactile"][key] >= 0.5 for r in result["rows"]]
+        assert s["network_only"] == sum(a and not b for a, b in zip(net, tact))
+        assert s["tactile_only"] == sum(b and not a for a, b in zip(net, tact))
+        assert s["mean"]["network"] == pytest.approx(np.mean([r["network"][key]
+                                                              for r in result["rows"]]))
+    assert "| friction |" in stdout and "network only" in stdout
+    # another dataset than the run's is refused, naming the manifest
+    other = tmp_path / "other"
+    shutil.copytree(dataset, other)
+    (other / "manifest.json").write_text("{}")
+    code, _, stderr = run(per_object.main, [str(held["out"]), "--data", str(other)])
+    assert code == 2 and "manifest.json" in stderr and "not the run's dataset" in stderr
 
 
 def _independent_labels(dataset):
