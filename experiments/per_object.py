@@ -1,7 +1,7 @@
 """Per test object: where the network reads a property that the linear probes of the same
 windows read, and where not.
 
-    python -m experiments.per_object RUN_DIR [--data DIR] [--row KEY] [--json FILE]
+    python -m experiments.per_object RUN_DIR [RUN_DIR ...] [--data DIR] [--row KEY] [--json FILE]
 
 RUN_DIR is a finished object-level run (e.g. `experiments/heldout.py`'s, or an archived record
 under results/): its config.json names the dataset, the protocol, the split seeds and the OOD
@@ -11,9 +11,12 @@ regression on each window's tactile summaries, and on the objects' appearance co
 fitted again on each seed's training objects and scored on the same test objects
 (`learnability.split_probe_per_object`). Printed: one row per seed and test object with its
 labels and the three readers' window accuracy (mass, friction) and stiffness MAPE, then a summary
-per task: the object-balanced mean and how many objects the network reads right (at least half
-their windows; stiffness: a lower MAPE) where the tactile probe does not, and the reverse.
-`--data` points at the dataset when the recorded folder is not on this machine.
+per task: the object-balanced mean, how many objects the network reads right (at least half
+their windows; stiffness: a lower MAPE) where the tactile probe does not and the reverse, and the
+paired per-object difference network - tactile probe with its 95% t interval
+(`experiments.paired`: each object's scores averaged over the seeds that tested it). Several runs
+of one dataset and protocol with disjoint seeds (e.g. `--first-seed 0` and `--first-seed 3`) are
+pooled. `--data` points at the dataset when the recorded folder is not on this machine.
 
 Exit codes: 0 printed; 2 refused (the message names the file and what is wrong).
 """
@@ -28,7 +31,7 @@ from pathlib import Path
 from data_pipeline import learnability
 from data_pipeline.dataset_format import read_objects_table
 from data_pipeline.ontology import read_ontology
-from experiments import default_data
+from experiments import default_data, paired
 from experiments.run_record import read_json, sha256_file
 
 TASKS = (("mass", "mass_acc"), ("friction", "friction_acc"), ("stiffness", "stiffness_mape"))
@@ -72,6 +75,24 @@ def run_splits(run: Path, row: str | None) -> dict:
     }
 
 
+def pooled_splits(runs: list[Path], splits: list[dict]) -> dict:
+    """One dataset, protocol and OOD setting for every run, their seeds disjoint: the pooled
+    {"dataset", "manifest_sha256", "protocol", "seeds", "ood"}."""
+    first = splits[0]
+    seeds: list[int] = []
+    for run, s in zip(runs, splits):
+        for key in ("manifest_sha256", "protocol", "ood"):
+            if s[key] != first[key]:
+                raise PerObjectError(
+                    f"{run}: {key} {s[key]!r}, {runs[0]} has {first[key]!r}: pool runs of one "
+                    "dataset and protocol"
+                )
+        if set(s["seeds"]) & set(seeds):
+            raise PerObjectError(f"{run}: seeds {s['seeds']} overlap the runs before it")
+        seeds += s["seeds"]
+    return {**first, "seeds": seeds}
+
+
 def network_per_object(run: Path, seeds: list[int]) -> dict[int, dict[str, dict]]:
     """{seed: {object_id: per-object metrics}} from the run's metrics_seed{S}.json."""
     out = {}
@@ -91,7 +112,8 @@ def compare(network: dict, probes: dict) -> dict:
 
     network: {seed: {object: metrics}}; probes: {seed: {feature set: {object: metrics}}}.
     Returns {"rows": [{"seed", "object", READER: {metric: value}}], "summary": {task: {"mean":
-    {reader: object-balanced mean}, "network_only", "tactile_only": object counts}}}.
+    {reader: object-balanced mean}, "paired": `paired.paired_difference` of network - tactile
+    probe, "network_only", "tactile_only": object counts}}}.
     """
     rows = []
     for seed in sorted(network):
@@ -104,6 +126,11 @@ def compare(network: dict, probes: dict) -> dict:
             readers = {"network": network[seed][obj]}
             readers.update({name: per[obj] for name, per in probes[seed].items()})
             rows.append({"seed": seed, "object": obj, **readers})
+    by_object = {r: {} for r in ("network", "tactile")}
+    for row in rows:
+        for reader, scores in by_object.items():
+            scores.setdefault(row["object"], {})[row["seed"]] = row[reader]
+    paired_diff = paired.paired_comparison(by_object["network"], by_object["tactile"])
     summary = {}
     for task, key in TASKS:
         means = {
@@ -113,6 +140,7 @@ def compare(network: dict, probes: dict) -> dict:
             net_better = [row["network"][key] < row["tactile"][key] for row in rows]
             summary[task] = {
                 "mean": means,
+                "paired": paired_diff[key],
                 "network_lower_mape": sum(net_better),
                 "tactile_lower_mape": sum(not b for b in net_better),
             }
@@ -120,6 +148,7 @@ def compare(network: dict, probes: dict) -> dict:
             right = [(row["network"][key] >= 0.5, row["tactile"][key] >= 0.5) for row in rows]
             summary[task] = {
                 "mean": means,
+                "paired": paired_diff[key],
                 "network_only": sum(n and not t for n, t in right),
                 "tactile_only": sum(t and not n for n, t in right),
             }
@@ -164,6 +193,11 @@ def table_markdown(result: dict, labels_by_object: dict) -> str:
                 else ("network_only", "tactile_only"))
         lines.append(f"| {task} | " + " | ".join(fmt.format(s["mean"][r]) for r in readers)
                      + f" | {s[only[0]]} | {s[only[1]]} |")
+    lines.append("")
+    for task, _ in TASKS:
+        lines.append(f"- {task}, network - tactile probe: "
+                     + paired.describe(result["summary"][task]["paired"], "the network",
+                                       "the tactile probe"))
     return "\n".join(lines)
 
 
@@ -171,17 +205,21 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m experiments.per_object", description=__doc__.split("\n\n")[0]
     )
-    parser.add_argument("run", type=Path, help="a finished run folder (or its row folder)")
+    parser.add_argument(
+        "runs", type=Path, nargs="+", help="finished run folders (or row folders), pooled"
+    )
     parser.add_argument("--data", type=Path, help="the run's dataset (default: as recorded)")
     parser.add_argument("--row", help="the row's key in config.json, for runs of several rows")
     parser.add_argument("--json", type=Path, help="also write the rows and summary here")
     args = parser.parse_args(argv)
     try:
-        splits = run_splits(args.run, args.row)
+        all_splits = [run_splits(run, args.row) for run in args.runs]
+        splits = pooled_splits(args.runs, all_splits)
         dataset = args.data or (Path(splits["dataset"]) if splits["dataset"] else None)
         if dataset is None or not (dataset / "objects.csv").is_file():
             raise PerObjectError(
-                f"{args.run}: the recorded dataset {dataset} has no objects.csv here; pass --data"
+                f"{args.runs[0]}: the recorded dataset {dataset} has no objects.csv here; pass "
+                "--data"
             )
         recorded, manifest = splits["manifest_sha256"], dataset / "manifest.json"
         found = sha256_file(manifest) if manifest.is_file() else None
@@ -190,7 +228,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"{manifest}: sha256 {str(found)[:12]}, the run recorded {recorded[:12]}: not "
                 "the run's dataset (pass --data)"
             )
-        network = network_per_object(args.run, splits["seeds"])
+        network = {}
+        for run, run_split in zip(args.runs, all_splits):
+            network.update(network_per_object(run, run_split["seeds"]))
         probes = learnability.split_probe_per_object(
             dataset, splits["protocol"], tuple(splits["seeds"]), splits["ood"]
         )

@@ -151,7 +151,17 @@ def test_per_object_puts_the_network_beside_the_probes_of_the_same_split(held, d
         assert s["tactile_only"] == sum(b and not a for a, b in zip(net, tact))
         assert s["mean"]["network"] == pytest.approx(np.mean([r["network"][key]
                                                               for r in result["rows"]]))
+        # the paired difference is over objects, each averaged over the seeds that tested it
+        objects = sorted({r["object"] for r in result["rows"]})
+        diff = [np.mean([r["network"][key] - r["tactile"][key] for r in result["rows"]
+                         if r["object"] == o]) for o in objects]
+        assert s["paired"]["objects"] == len(objects)
+        assert s["paired"]["mean"] == pytest.approx(np.mean(diff))
     assert "| friction |" in stdout and "network only" in stdout
+    # a run pooled with itself repeats its seeds: refused
+    code, _, stderr = run(per_object.main, [str(held["out"]), str(held["out"]), "--data",
+                                            str(dataset)])
+    assert code == 2 and "overlap" in stderr
     # another dataset than the run's is refused, naming the manifest
     other = tmp_path / "other"
     shutil.copytree(dataset, other)
