@@ -10,7 +10,9 @@ setting, and its metrics_seed*.json hold the network's per-object scores. The pr
 regression on each window's tactile summaries, and on the objects' appearance columns) are
 fitted again on each seed's training objects and scored on the same test objects
 (`learnability.split_probe_per_object`). Printed: one row per seed and test object with its
-labels and the three readers' window accuracy (mass, friction) and stiffness MAPE, then a summary
+labels and the three readers' window accuracy (mass, friction: the share of the object's windows
+read right; the network's weighs the object's episodes equally, as its table does, which is the
+same where they have as many windows) and stiffness MAPE, then a summary
 per task: the object-balanced mean, how many objects the network reads right (at least half
 their windows; stiffness: a lower MAPE) where the tactile probe does not and the reverse, and the
 paired per-object difference network - tactile probe with its 95% t interval
