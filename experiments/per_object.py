@@ -2,6 +2,7 @@
 windows read, and where not.
 
     python -m experiments.per_object RUN_DIR [RUN_DIR ...] [--data DIR] [--row KEY] [--json FILE]
+        [--plot FILE.png]
 
 RUN_DIR is a finished object-level run (e.g. `experiments/heldout.py`'s, or an archived record
 under results/): its config.json names the dataset, the protocol, the split seeds and the OOD
@@ -18,7 +19,8 @@ their windows; stiffness: a lower MAPE) where the tactile probe does not and the
 paired per-object difference network - tactile probe with its 95% t interval
 (`experiments.paired`: each object's scores averaged over the seeds that tested it). Several runs
 of one dataset and protocol with disjoint seeds (e.g. `--first-seed 0` and `--first-seed 3`) are
-pooled. `--data` points at the dataset when the recorded folder is not on this machine.
+pooled. `--plot` draws the network against the tactile probe, one point per object. `--data`
+points at the dataset when the recorded folder is not on this machine.
 
 Exit codes: 0 printed; 2 refused (the message names the file and what is wrong).
 """
@@ -213,6 +215,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, help="the run's dataset (default: as recorded)")
     parser.add_argument("--row", help="the row's key in config.json, for runs of several rows")
     parser.add_argument("--json", type=Path, help="also write the rows and summary here")
+    parser.add_argument(
+        "--plot", type=Path, help="also draw the network against the tactile probe here (PNG)"
+    )
     args = parser.parse_args(argv)
     try:
         all_splits = [run_splits(run, args.row) for run in args.runs]
@@ -245,6 +250,13 @@ def main(argv: list[str] | None = None) -> int:
     print(table_markdown(result, labels(dataset)))
     if args.json:
         args.json.write_text(json.dumps({**splits, "dataset": str(dataset), **result}, indent=1))
+    if args.plot:
+        from experiments import plots
+
+        seeds = ", ".join(map(str, splits["seeds"]))
+        plots.per_object_scatter(
+            result["rows"], args.plot, f"{splits['protocol']}, split seeds {seeds}"
+        )
     return 0
 
 

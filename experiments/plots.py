@@ -104,3 +104,29 @@ def label_distributions(
     from data_pipeline.figures import plot_label_distributions
 
     plot_label_distributions(list(objects), ontology, path, title)
+
+
+def per_object_scatter(rows: Sequence[dict], path: str | os.PathLike, title: str) -> None:
+    """The network against the tactile probe, one point per test object (its scores averaged
+    over the splits that tested it): mass and friction accuracy, stiffness MAPE (log axes).
+    Points above the diagonal favour the network (below, for MAPE). rows: `per_object.compare`'s."""
+    panels = (("mass_acc", "mass accuracy", False), ("friction_acc", "friction accuracy", False),
+              ("stiffness_mape", "stiffness MAPE %", True))
+    objects = sorted({r["object"] for r in rows})
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.2))
+    for ax, (key, label, log) in zip(axes, panels):
+        x = [np.mean([r["tactile"][key] for r in rows if r["object"] == o]) for o in objects]
+        y = [np.mean([r["network"][key] for r in rows if r["object"] == o]) for o in objects]
+        ax.scatter(x, y, s=18, alpha=0.75)
+        lo, hi = (min(x + y) * 0.8, max(x + y) * 1.25) if log else (-0.05, 1.05)
+        ax.plot([lo, hi], [lo, hi], color="grey", lw=0.8, ls="--")
+        if log:
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+        ax.set_xlim(lo, hi)
+        ax.set_ylim(lo, hi)
+        ax.set_xlabel(f"tactile probe: {label}")
+        ax.set_ylabel(f"network: {label}")
+    fig.suptitle(f"{title} ({len(objects)} test objects)")
+    fig.tight_layout()
+    save_figure(fig, path)

@@ -124,8 +124,10 @@ def test_per_object_puts_the_network_beside_the_probes_of_the_same_split(held, d
 
     out = tmp_path / "per_object.json"
     code, stdout, stderr = run(per_object.main, [str(held["out"]), "--data", str(dataset),
-                                                 "--json", str(out)])
+                                                 "--json", str(out), "--plot",
+                                                 str(tmp_path / "per_object.png")])
     assert code == 0, stderr
+    assert (tmp_path / "per_object.png").stat().st_size > 10_000
     result = read(out)
     assert result["protocol"] == "held_out_object" and result["seeds"] == [0, 1]
     overall = learnability.split_probe_rows(dataset, "held_out_object", (0, 1), True)
