@@ -6,9 +6,10 @@ on the weights), each as the median and p99 of >= 200 ticks after a warm-up that
 
 - stream: one `predictor_stream.update` in contact, jitted. "jax": the JAX model with the
   stream's feature cache (the new flow pair on the host, the encoders on the new frame and pair
-  only, the rest of the network on the window's cached features, the vote); "onnx":
-  onnxruntime on the whole window; "jax-uncached" (with --uncached-stream, for comparison): the
-  JAX model on the whole window, its 14 frames and 14 flows re-encoded every tick; "stream
+  only, the rest of the network on the window's cached features, the vote); "onnx": the same
+  cache with the two pieces exported to onnxruntime (`onnx_export.OnnxFeaturePredict`);
+  "jax-uncached" and "onnx-uncached" (with --uncached-stream, for comparison): the model on the
+  whole window, its 14 frames and 14 flows re-encoded every tick; "stream
   (no_flow)" (with --no-flow-stream): the cached JAX stream of the same preset without its two
   flow streams (`ablation=no_flow`), which computes no flow: a tick without the host flow;
 - model: the predictor alone on one window (jit(make_predict) / an onnxruntime session);
@@ -146,7 +147,12 @@ def predictor_rows(
         rows.append({"what": "model", "preset": preset, "backend": "onnx",
                      "export_s": export_s, **timed(lambda: ox.run_session(sess, feed), ticks,
                                                    warmup)})
-        rows.append(stream_row("onnx", ox.onnx_predict(model, ort_threads)))
+        cached = ox.OnnxFeaturePredict(
+            ox.export_feature_predictor(predict, variables, cfg), cfg, ort_threads
+        )
+        rows.append(stream_row("onnx", cached))
+        if uncached:
+            rows.append(stream_row("onnx-uncached", ox.onnx_predict(model, ort_threads)))
     return rows
 
 

@@ -6,7 +6,8 @@
 The episode (data_pipeline's format, DIR/episodes/<id>.hdf5) is read with data_pipeline's
 reader; its frames go one by one through `vitacphys_jax.deploy.predictor_stream` (checked,
 jitted), at 30 Hz pacing with --realtime or as fast as possible. The jax backend runs the stream
-with its feature cache (each frame and flow pair encoded once), the onnx one on whole windows.
+with its feature cache (each frame and flow pair encoded once); the onnx one does the same with
+the model's two pieces exported to ONNX (`onnx_export.OnnxFeaturePredict`).
 Contact comes from the stream's own detector, not from the file's contact_index (both are
 reported). Labels come from the dataset folder's objects.csv and ontology.json (the stiffness
 bins too).
@@ -92,10 +93,10 @@ def make_predict_backend(backend: str, predictor):
         return predictor.predict
     from vitacphys_jax.deploy import onnx_export
 
-    model = onnx_export.export_predictor(
+    models = onnx_export.export_feature_predictor(
         predictor.predict, predictor.variables, predictor.model_cfg
     )
-    return onnx_export.onnx_predict(model)
+    return onnx_export.OnnxFeaturePredict(models, predictor.model_cfg)
 
 
 def plot(path: Path, frames: list[dict], labels: dict) -> None:
@@ -155,7 +156,7 @@ def main(argv=None) -> int:
     text, text_mask = text_prior(args, dataset_dir, episode_id, predictor.model_cfg, args.run)
     backend = make_predict_backend(args.backend, predictor)
     step = ps.make_checked_step(ps.make_step(backend, config))
-    state = ps.init(text, text_mask, config, backend)  # jax: the feature cache; onnx: windows
+    state = ps.init(text, text_mask, config, backend)  # the feature cache, on either backend
 
     rgb, tactile = episode["rgb"], episode["tactile"]
     T = rgb.shape[0]

@@ -111,3 +111,44 @@ def test_stream_onnx_backend_matches_jax_backend_vmapped(predictor):
             outs["onnx"].stiffness, outs["jax"].stiffness, rtol=STIFF_RTOL, atol=1e-6
         )
     assert bool(outs["jax"].valid.all())
+
+
+def test_stream_onnx_feature_cache_matches_the_jax_feature_cache(predictor):
+    """The ONNX stream with the feature cache (each frame and pair encoded once by the exported
+    encode_step, the rest by the exported from_features) against the JAX stream's cache, two
+    trials vmapped, contact at frames 4 and 6 so that the zero-flow and (c, c+1) steps occur."""
+    from tests.test_predictor_stream import CONFIG, episode
+
+    cfg, predict, variables, _ = predictor
+    cached = ox.OnnxFeaturePredict(ox.export_feature_predictor(predict, variables, cfg), cfg,
+                                   threads=1)
+    assert isinstance(cached, ps.FeaturePredict)
+    trials = [episode(seed=s, T=9, c=c) for s, c in ((0, 4), (1, 6))]
+    text = np.random.default_rng(0).standard_normal((257, cfg.text_dim)).astype(np.float16)
+    mask = np.arange(257) < 40
+    states, steps = {}, {}
+    for name, p in (("jax", predict), ("onnx", cached)):
+        states[name] = jax.tree.map(lambda *x: jnp.stack(x), *[ps.init(text, mask, CONFIG, p)] * 2)
+        steps[name] = ps.make_step(p, CONFIG, vmapped=True)
+    assert states["onnx"].features is not None  # the cached path, not the whole window's
+    for t in range(9):
+        frame = ps.Frame(
+            np.stack([r[t] for r, _ in trials]),
+            np.stack([k[t] for _, k in trials]),
+            np.full(2, t / 30, np.float32),
+        )
+        outs = {}
+        for name, step in steps.items():
+            states[name], outs[name] = step(variables, states[name], frame)
+        np.testing.assert_array_equal(outs["onnx"].valid, outs["jax"].valid)
+        np.testing.assert_array_equal(outs["onnx"].props, outs["jax"].props)
+        np.testing.assert_allclose(outs["onnx"].mass_probs, outs["jax"].mass_probs, atol=PROB_ATOL)
+        np.testing.assert_allclose(
+            outs["onnx"].friction_probs, outs["jax"].friction_probs, atol=PROB_ATOL
+        )
+        np.testing.assert_allclose(
+            outs["onnx"].stiffness, outs["jax"].stiffness, rtol=STIFF_RTOL, atol=1e-6
+        )
+    assert bool(outs["jax"].valid.all())
+    with pytest.raises(TypeError, match="whole windows"):
+        cached(variables, {})

@@ -17,6 +17,8 @@ pool over an `(N*C, H, W)` view (a 3-D MaxPool, same values).
 
     model = export_predictor(predict, variables, model_cfg)        # one window, batch 1
     predict_onnx = onnx_predict(model)                             # predict(variables, batch)
+    cached = OnnxFeaturePredict(export_feature_predictor(predict, variables, model_cfg), model_cfg)
+    state = predictor_stream.init(text, text_mask, config, cached)  # the stream's feature cache
     model = export_policy(params, batch_stats, policy_cfg, example)  # actions (1, k, A)
 """
 
@@ -34,7 +36,7 @@ import numpy as np
 from jax import lax
 from jax.extend import core as jex_core
 
-from vitacphys_jax.batch_spec import batch_spec, required_input_keys
+from vitacphys_jax.batch_spec import NUM_FLOWS, batch_spec, required_input_keys
 
 PREDICTOR_OUTPUTS = (
     "mass_class",
@@ -276,40 +278,135 @@ def run_session(sess, inputs: Mapping[str, Any]) -> dict[str, np.ndarray]:
     return dict(zip(names, sess.run(names, feed)))
 
 
-def _host_predict(*arrays, sess, names, ranks):
+def _host_run(*arrays, sess, names, ranks, outputs):
     lead = arrays[0].shape[: arrays[0].ndim - ranks[0]]
     rows = int(np.prod(lead, dtype=np.int64))
     flat = [np.asarray(a).reshape(rows, *a.shape[len(lead):]) for a in arrays]
     outs = [run_session(sess, dict(zip(names, (f[i] for f in flat)))) for i in range(rows)]
     return tuple(
-        np.stack([o[k] for o in outs]).reshape(*lead, *outs[0][k].shape)
-        for k in PREDICTOR_OUTPUTS
+        np.stack([o[k] for o in outs]).reshape(*lead, *outs[0][k].shape) for k in outputs
     )
+
+
+_ONNX_DTYPES = {"tensor(float)": jnp.float32, "tensor(int32)": jnp.int32,
+                "tensor(int64)": jnp.int64, "tensor(float16)": jnp.float16}
+
+
+def _session_function(sess, outputs: Sequence[str]):
+    """`f(inputs) -> {output: array}`: one onnxruntime session through `jax.pure_callback`
+    (jittable; under vmap the host runs the rows one by one, the exported batch size)."""
+    names = tuple(i.name for i in sess.get_inputs())
+    out_meta = {o.name: o for o in sess.get_outputs()}
+    in_ranks = tuple(len(i.shape) for i in sess.get_inputs())
+    host = functools.partial(_host_run, sess=sess, names=names, ranks=in_ranks, outputs=outputs)
+
+    def f(inputs: Mapping[str, Any]) -> dict:
+        args = [inputs[k] for k in names]
+        lead = jnp.shape(args[0])[: jnp.ndim(args[0]) - in_ranks[0]]
+        shapes = tuple(
+            jax.ShapeDtypeStruct((*lead, *out_meta[k].shape), _ONNX_DTYPES[out_meta[k].type])
+            for k in outputs
+        )
+        return dict(zip(outputs, jax.pure_callback(host, shapes, *args,
+                                                    vmap_method="broadcast_all")))
+
+    return f
 
 
 def onnx_predict(model, threads: int | None = None):
     """`predict(variables, batch) -> predictions` running an exported predictor in onnxruntime,
     through `jax.pure_callback` (jittable; under vmap the host runs the trials one by one, the
     exported batch size). The variables are ignored: they are in the model."""
-    sess = session(model, threads)
-    names = tuple(i.name for i in sess.get_inputs())
-    out_meta = {o.name: o for o in sess.get_outputs()}
-    onnx_dtypes = {"tensor(float)": jnp.float32, "tensor(int32)": jnp.int32,
-                   "tensor(int64)": jnp.int64, "tensor(float16)": jnp.float16}
-    in_ranks = tuple(len(i.shape) for i in sess.get_inputs())
-    host = functools.partial(_host_predict, sess=sess, names=names, ranks=in_ranks)
+    run = _session_function(session(model, threads), PREDICTOR_OUTPUTS)
 
     def predict(variables, batch):
         del variables
-        args = [batch[k] for k in names]
-        lead = jnp.shape(args[0])[: jnp.ndim(args[0]) - in_ranks[0]]
-        shapes = tuple(
-            jax.ShapeDtypeStruct(
-                (*lead, *out_meta[k].shape), onnx_dtypes[out_meta[k].type]
-            )
-            for k in PREDICTOR_OUTPUTS
-        )
-        outs = jax.pure_callback(host, shapes, *args, vmap_method="broadcast_all")
-        return dict(zip(PREDICTOR_OUTPUTS, outs))
+        return run(batch)
 
     return predict
+
+
+def _step_keys(model_cfg) -> tuple[str, ...]:
+    """The per-step inputs the model's streams read, in the batch's order."""
+    from vitacphys_jax.predictor import STREAM_INPUTS
+
+    wanted = {STREAM_INPUTS[s] for s in model_cfg.streams}
+    return tuple(k for k in ("rgb", "rgb_flow", "tactile", "tactile_flow") if k in wanted)
+
+
+def export_feature_predictor(predict, variables: Mapping[str, Any], model_cfg):
+    """The predictor in the two pieces the streaming predictor caches with, as two ONNX models
+    with the variables baked in: (encode_step, from_features).
+
+    encode_step: one frame and flow pair, batch 1 (inputs `_step_keys`: rgb `(1, 90, 160, 3)`,
+    tactile `(1, 180, 40, 1)` uint8, rgb_flow `(1, 90, 160, 2)`, tactile_flow `(1, 180, 40, 2)`
+    as the batch's flows) -> one output per stream of `model_cfg.streams`, `(1, S)`.
+    from_features: the window's stream features `(1, 14, S)` per stream (and text `(1, 257, D)`,
+    text_mask `(1, 257)` with text) -> PREDICTOR_OUTPUTS, as `export_predictor`'s.
+    """
+    streams = tuple(model_cfg.streams)
+    spec = batch_spec(model_cfg, 1)
+    keys = _step_keys(model_cfg)
+
+    def encode(*xs):
+        out = predict.encode_step(variables, dict(zip(keys, xs)))
+        return tuple(out[s] for s in streams)
+
+    step_specs = [jax.ShapeDtypeStruct((1, *spec[k].shape[2:]), spec[k].dtype) for k in keys]
+    encode_model = export_function(
+        encode, step_specs, input_names=keys, output_names=streams,
+        model_name="vitacphys_encode_step",
+    )  # fmt: skip
+    text_keys = tuple(k for k in ("text", "text_mask") if k in required_input_keys(model_cfg))
+    feature = jax.ShapeDtypeStruct((1, NUM_FLOWS, predict.feature_dim), predict.feature_dtype)
+
+    def rest(*xs):
+        feats = dict(zip(streams, xs[: len(streams)]))
+        text = dict(zip(text_keys, xs[len(streams):]))
+        out = predict.from_features(variables, feats, text.get("text"), text.get("text_mask"))
+        return tuple(out[k] for k in PREDICTOR_OUTPUTS)
+
+    rest_model = export_function(
+        rest, [feature] * len(streams) + [spec[k] for k in text_keys],
+        input_names=streams + text_keys, output_names=PREDICTOR_OUTPUTS,
+        model_name="vitacphys_from_features",
+    )  # fmt: skip
+    return encode_model, rest_model
+
+
+class OnnxFeaturePredict:
+    """The streaming predictor's `FeaturePredict` on onnxruntime: `export_feature_predictor`'s
+    two models through `jax.pure_callback`, so that the ONNX stream caches per-step features as
+    the JAX one does. The variables are ignored (they are in the models); whole windows are
+    `onnx_predict(export_predictor(...))`'s."""
+
+    def __init__(self, models, model_cfg, threads: int | None = None):
+        encode_model, rest_model = models
+        self.streams = tuple(model_cfg.streams)
+        self.feature_dim = model_cfg.stream_dim
+        if model_cfg.compute_dtype != "float32":
+            raise ValueError(
+                f"compute_dtype={model_cfg.compute_dtype!r}: the ONNX feature predictor is "
+                "exported in float32 only"
+            )
+        self.feature_dtype = jnp.float32
+        self.model_cfg = model_cfg
+        self._encode = _session_function(session(encode_model, threads), self.streams)
+        self._rest = _session_function(session(rest_model, threads), PREDICTOR_OUTPUTS)
+
+    def __call__(self, variables, batch):
+        raise TypeError(
+            "OnnxFeaturePredict runs the stream's cached pieces only; for whole windows use "
+            "onnx_predict(export_predictor(...))"
+        )
+
+    def encode_step(self, variables, step):
+        del variables
+        return self._encode(step)
+
+    def from_features(self, variables, stream_features, text=None, text_mask=None):
+        del variables
+        inputs = dict(stream_features)
+        if text is not None:
+            inputs.update(text=text, text_mask=text_mask)
+        return self._rest(inputs)

@@ -13,7 +13,8 @@ variables shared): the same step drives a real rig, the replay of a recorded epi
 (experiments/replay.py) and batched closed-loop rollouts.
 
 Two paths give the same predictions; the state picks one (`init`'s predict):
-- feature cache (a `FeaturePredict`: `inference.make_predict`'s or `load_predictor`'s predict).
+- feature cache (a `FeaturePredict`: `inference.make_predict`'s or `load_predictor`'s predict,
+  or `onnx_export.OnnxFeaturePredict`, the same two pieces on onnxruntime).
   Each tick brings one new frame and one new flow pair, and the model's per-step streams
   (a ResNet and a projection per frame or flow field, batch norms on running statistics) see
   one step at a time, so each frame and each pair is encoded once, at its tick, and its
