@@ -80,6 +80,28 @@ def test_export_cli_writes_a_policy_that_matches_jax(tmp_path):
     assert record["max_abs_diff"]["actions"] <= ACTION_ATOL
 
 
+def assert_streams_agree(steps, states, trials, variables):
+    """Step both streams ("jax", "onnx") over the vmapped trials; their outputs agree at every
+    frame. Returns the last frame's outputs."""
+    for t in range(len(trials[0][0])):
+        frame = ps.Frame(
+            np.stack([r[t] for r, _ in trials]),
+            np.stack([k[t] for _, k in trials]),
+            np.full(len(trials), t / 30, np.float32),
+        )
+        outs = {}
+        for name, step in steps.items():
+            states[name], outs[name] = step(variables, states[name], frame)
+        got, want = outs["onnx"], outs["jax"]
+        np.testing.assert_array_equal(got.valid, want.valid)
+        np.testing.assert_array_equal(got.mass_class, want.mass_class)
+        np.testing.assert_array_equal(got.props, want.props)
+        for k in ("mass_probs", "friction_probs"):
+            np.testing.assert_allclose(getattr(got, k), getattr(want, k), atol=PROB_ATOL)
+        np.testing.assert_allclose(got.stiffness, want.stiffness, rtol=STIFF_RTOL, atol=1e-6)
+    return outs
+
+
 def test_stream_onnx_backend_matches_jax_backend_vmapped(predictor):
     from tests.test_predictor_stream import CONFIG, episode
 
@@ -95,21 +117,7 @@ def test_stream_onnx_backend_matches_jax_backend_vmapped(predictor):
         "jax": ps.make_step(predict, CONFIG, vmapped=True),
         "onnx": ps.make_step(onnx_predict, CONFIG, vmapped=True),
     }
-    for t in range(6):
-        frame = ps.Frame(
-            np.stack([r[t] for r, _ in trials]),
-            np.stack([k[t] for _, k in trials]),
-            np.full(2, t / 30, np.float32),
-        )
-        outs = {}
-        for name, step in steps.items():
-            states[name], outs[name] = step(variables, states[name], frame)
-        np.testing.assert_array_equal(outs["onnx"].mass_class, outs["jax"].mass_class)
-        np.testing.assert_array_equal(outs["onnx"].props, outs["jax"].props)
-        np.testing.assert_allclose(outs["onnx"].mass_probs, outs["jax"].mass_probs, atol=PROB_ATOL)
-        np.testing.assert_allclose(
-            outs["onnx"].stiffness, outs["jax"].stiffness, rtol=STIFF_RTOL, atol=1e-6
-        )
+    outs = assert_streams_agree(steps, states, trials, variables)
     assert bool(outs["jax"].valid.all())
 
 
@@ -131,24 +139,7 @@ def test_stream_onnx_feature_cache_matches_the_jax_feature_cache(predictor):
         states[name] = jax.tree.map(lambda *x: jnp.stack(x), *[ps.init(text, mask, CONFIG, p)] * 2)
         steps[name] = ps.make_step(p, CONFIG, vmapped=True)
     assert states["onnx"].features is not None  # the cached path, not the whole window's
-    for t in range(9):
-        frame = ps.Frame(
-            np.stack([r[t] for r, _ in trials]),
-            np.stack([k[t] for _, k in trials]),
-            np.full(2, t / 30, np.float32),
-        )
-        outs = {}
-        for name, step in steps.items():
-            states[name], outs[name] = step(variables, states[name], frame)
-        np.testing.assert_array_equal(outs["onnx"].valid, outs["jax"].valid)
-        np.testing.assert_array_equal(outs["onnx"].props, outs["jax"].props)
-        np.testing.assert_allclose(outs["onnx"].mass_probs, outs["jax"].mass_probs, atol=PROB_ATOL)
-        np.testing.assert_allclose(
-            outs["onnx"].friction_probs, outs["jax"].friction_probs, atol=PROB_ATOL
-        )
-        np.testing.assert_allclose(
-            outs["onnx"].stiffness, outs["jax"].stiffness, rtol=STIFF_RTOL, atol=1e-6
-        )
+    outs = assert_streams_agree(steps, states, trials, variables)
     assert bool(outs["jax"].valid.all())
     with pytest.raises(TypeError, match="whole windows"):
         cached(variables, {})
