@@ -306,21 +306,22 @@ class ViTacPhys(nn.Module):
             text_cols = (width, width + gated_BxP.shape[-1])
             parts.append(gated_BxP)
         f_fused_BxF = jnp.concatenate(parts, axis=-1)
-        mask_BxF = None
+        keep_Bx1 = None
         if text_cols is not None and train and cfg.text_dropout > 0.0:
             # Whole windows lose their text (no rescaling), as the visual content may. Drawn
             # before the F_fused dropout, whose mask commutes with this one.
             keep_Bx1 = jax.random.bernoulli(
                 self.make_rng("dropout"), 1.0 - cfg.text_dropout, (f_fused_BxF.shape[0], 1)
             ).astype(f_fused_BxF.dtype)
-            col_F = jnp.arange(f_fused_BxF.shape[-1])
-            mask_BxF = jnp.where((col_F >= text_cols[0]) & (col_F < text_cols[1]), keep_Bx1, 1.0)
-        aux["f_fused"] = f_fused_BxF if mask_BxF is None else f_fused_BxF * mask_BxF
+
+        def without_text(f_BxF):
+            return f_BxF.at[:, text_cols[0] : text_cols[1]].multiply(keep_Bx1)
+
+        aux["f_fused"] = f_fused_BxF if keep_Bx1 is None else without_text(f_fused_BxF)
         f_fused_BxF = self.dropout(f_fused_BxF, deterministic=not train)
-        inputs = {task: f_fused_BxF for task in HEAD_TASKS}
-        if mask_BxF is not None:
-            for task in cfg.text_dropout_tasks:
-                inputs[task] = f_fused_BxF * mask_BxF
+        inputs = dict.fromkeys(HEAD_TASKS, f_fused_BxF)
+        if keep_Bx1 is not None:
+            inputs.update(dict.fromkeys(cfg.text_dropout_tasks, without_text(f_fused_BxF)))
         outputs, head_aux = self.heads(inputs)
         aux.update(head_aux)
         return outputs, aux

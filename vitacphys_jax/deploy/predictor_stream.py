@@ -651,10 +651,11 @@ def _first_row(predictions: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
     return {k: jnp.asarray(predictions[k])[0].astype(dtypes[k]) for k in PREDICTION_KEYS}
 
 
-def _unless_before_contact(in_contact, run):
-    """`run()` in contact, zeros of its shapes before (a real skip under jit without vmap)."""
+def _unless_before_contact(in_contact, run, skip=None):
+    """`run()` in contact, before it `skip(shapes of run's result)` (default: zeros of those
+    shapes); a real skip under jit without vmap."""
     shapes = jax.eval_shape(run)
-    return jax.lax.cond(in_contact, run, lambda: _zeros_like(shapes))
+    return jax.lax.cond(in_contact, run, lambda: (skip or _zeros_like)(shapes))
 
 
 def _zeros_like(shapes):
@@ -693,12 +694,9 @@ def _cached_prediction(variables, state: StreamState, frame: Frame, predict, con
         return rings, _first_row(out)
 
     # Before contact nothing is encoded (a window reads frames >= c only) and the rings stay.
-    pred_shapes = jax.eval_shape(run)[1]
-
-    def skip():
-        return state.features, _zeros_like(pred_shapes)
-
-    rings, pred = jax.lax.cond(in_contact, run, skip)
+    rings, pred = _unless_before_contact(
+        in_contact, run, lambda shapes: (state.features, _zeros_like(shapes[1]))
+    )
     return state.replace(features=rings), in_contact, pred
 
 
