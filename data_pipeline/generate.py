@@ -34,9 +34,11 @@ from rich.console import Console
 from rich.table import Table
 from tqdm import tqdm
 
-from data_pipeline import figures
+from data_pipeline import figures, validate
 from data_pipeline.dataset_format import (
     OBJECTS_FILE,
+    DatasetError,
+    Problem,
     atomic_write_bytes,
     default_episode_id,
     episode_path,
@@ -58,6 +60,9 @@ if TYPE_CHECKING:
 
 PRE, POST = 5, 30  # frames kept before the detected contact onset, and from it on
 MAX_ATTEMPTS = 3  # a trial whose onset falls outside the simulated span is re-drawn
+# A pinch whose fit fails (on stiff objects the compression nears the marker noise and the slope
+# can come out non-positive) is repeated with a new draw, as a lab repeats such a trial.
+PINCH_ATTEMPTS = 5
 KIND_EPISODE, KIND_PINCH = 0, 1
 CALIBRATION_FILE = "cache/sim/tactile_calibration.json"
 
@@ -194,6 +199,7 @@ def measure_objects(
     if (out / OBJECTS_FILE).is_file():
         rows = read_objects_table(out)
         if [r["object_id"] for r in rows] == [s.object_id for s in specs]:
+            _refuse_invalid_objects(rows, out)
             return rows, {"reused": True}
     from vitacphys_jax.sim import env as env_lib
     from vitacphys_jax.sim import measurement
@@ -224,7 +230,7 @@ def measure_objects(
     trials = [Trial(KIND_PINCH, i, "pinch", k) for i in measured for k in range(cfg.n_trials)]
     stiff = np.full((len(population), cfg.n_trials), np.nan)
     pending = trials
-    for attempt in range(MAX_ATTEMPTS):
+    for attempt in range(PINCH_ATTEMPTS):
         failed = []
         chunks = list(_chunks(pending, batch))
         for _, chunk in tqdm(
@@ -249,7 +255,7 @@ def measure_objects(
             break
     if pending:
         bad = sorted({population[t.object_index].object_id for t in pending})
-        raise RuntimeError(f"stiffness pinches failed {MAX_ATTEMPTS} times for {bad}")
+        raise RuntimeError(f"stiffness pinches failed {PINCH_ATTEMPTS} times for {bad}")
     true_friction = np.array([s.friction for s in population])
     fric = measurement.friction_trials(rng, true_friction, cfg)[measured]
     if not np.all(np.isfinite(fric)):
@@ -261,11 +267,24 @@ def measure_objects(
         mass = measurement.scale_readings(obj_rng, spec.mass_kg, cfg)
         rows.append(measurement.object_row(spec, mass, stiff[i], fric[j]))
     write_objects_table(out, rows)
-    return read_objects_table(out), {
+    rows = read_objects_table(out)
+    _refuse_invalid_objects(rows, out)
+    return rows, {
         "reused": False,
         "calibration_a": a_3.tolist(),
         "calibration_b": b_3.tolist(),
     }
+
+
+def _refuse_invalid_objects(rows: list[dict], out: Path) -> None:
+    """Stop before the episodes when the labels are ones the validator would refuse, rather than
+    after hours of episodes that no loader accepts."""
+    problems = validate.check_objects(rows)
+    if problems:
+        raise DatasetError(
+            problems
+            + [Problem(OBJECTS_FILE, "labels", f"delete {out / OBJECTS_FILE} to measure again")]
+        )
 
 
 def episode_trials(specs, preset) -> list[Trial]:

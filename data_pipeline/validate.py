@@ -61,7 +61,8 @@ VALUE_RANGES = {
 }
 
 
-def _check_objects(rows: list[dict]) -> list[Problem]:
+def check_objects(rows: list[dict]) -> list[Problem]:
+    """The value problems of parsed objects.csv rows (NaN, out of range, unpaired OOD tags)."""
     problems = []
     for i, row in enumerate(rows):
         for column, value in row.items():
@@ -202,7 +203,7 @@ def validate_dataset(
     if not dataset_dir.is_dir():
         return [Problem(str(dataset_dir), "folder", "does not exist")]
     rows, problems = parse_objects_table(dataset_dir)
-    problems += _check_objects(rows)
+    problems += check_objects(rows)
     objects = {r["object_id"]: r for r in rows if r.get("object_id")}
     episode_ids = list_episode_ids(dataset_dir)
     pool = spawn_pool(default_processes() if processes is None else processes)

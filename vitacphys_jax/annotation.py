@@ -162,6 +162,8 @@ def measure_stiffness(
       displacement_mm: `(N,)` compression, i.e. decrease of the thumb-index separation along the
         contact normal, in mm (increasing while loading).
       fs_hz: sample rate of both signals. cutoff_hz, order: the filter. lo, hi: interval fractions.
+
+    Raises ValueError where the fitted slope is not positive (the trial measured nothing).
     """
     f_N = np.asarray(force_n, dtype=np.float64).ravel()
     x_N = np.asarray(displacement_mm, dtype=np.float64).ravel()
@@ -172,7 +174,16 @@ def measure_stiffness(
     f_filt_N = butterworth_zero_phase(f_N, fs_hz, cutoff_hz, order)
     x_filt_N = butterworth_zero_phase(x_N, fs_hz, cutoff_hz, order)
     interval = stable_loading_interval(f_filt_N, lo, hi)
-    return stiffness_slope(x_filt_N[interval], f_filt_N[interval])
+    k = stiffness_slope(x_filt_N[interval], f_filt_N[interval])
+    if not k > 0:
+        # On a stiff object the compression can be as small as the marker noise; a slope that is
+        # not positive is then noise, not a measurement, and the trial has to be repeated.
+        raise ValueError(
+            f"stiffness slope {k:.4g} N/mm is not positive: the force does not rise with the "
+            "compression over the loading interval (displacement noise larger than the "
+            "compression?); repeat the trial"
+        )
+    return k
 
 
 def friction_from_angle(theta_rad) -> np.ndarray | float:
