@@ -18,7 +18,8 @@ on the weights), each as the median and p99 of >= 200 ticks after a warm-up that
 
 Each tick waits for its result (`block_until_ready`), as a control loop must. onnxruntime runs
 with --ort-threads intra-op threads (default: all cores). Runs unchanged on CPU and GPU (JAX on the
-default device; onnxruntime on the CPU).
+default device; onnxruntime on the CPU). The results file is rewritten after each preset, with
+"complete": false until the last, so a run cut short keeps what it measured.
 
   python benchmarks/latency.py [--presets tiny,cpu] [--policy-presets tiny,cpu,paper]
       [--ticks 200] [--warmup 10] [--no-onnx] [--uncached-stream] [--no-flow-stream]
@@ -196,6 +197,14 @@ def policy_rows(preset: str, ticks: int, warmup: int, onnx: bool, ort_threads) -
     return rows
 
 
+def write_record(path: str, record: dict) -> None:
+    """Replace the results file atomically: a reader never sees half a file."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(record, f, indent=1)
+    os.replace(tmp, path)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--presets", default="tiny,cpu", help="predictor presets")
@@ -224,17 +233,6 @@ def main(argv=None) -> int:
         print(f"note: {args.ticks} ticks (< 200): p99 rests on few samples")
     onnx = not args.no_onnx
     device = jax.devices()[0]
-    rows = [flow_row(args.ticks, args.warmup)]
-    for preset in filter(None, args.presets.split(",")):
-        rows += predictor_rows(
-            preset, args.ticks, args.warmup, onnx, args.ort_threads, args.uncached_stream
-        )
-        if args.no_flow_stream:
-            rows += predictor_rows(preset, args.ticks, args.warmup, False, None, ablation="no_flow")
-        print(f"predictor {preset} done", flush=True)
-    for preset in filter(None, args.policy_presets.split(",")):
-        rows += policy_rows(preset, args.ticks, args.warmup, onnx, args.ort_threads)
-        print(f"policy {preset} done", flush=True)
     record = {
         "date": datetime.date.today().isoformat(),
         "device": f"{device.platform}: {device.device_kind}",
@@ -242,15 +240,29 @@ def main(argv=None) -> int:
         "machine": platform.processor() or platform.machine(),
         "jax": jax.__version__,
         "ort_threads": args.ort_threads,
-        "rows": rows,
+        "complete": False,
+        "rows": [flow_row(args.ticks, args.warmup)],
     }
+    rows = record["rows"]
+    for preset in filter(None, args.presets.split(",")):
+        rows += predictor_rows(
+            preset, args.ticks, args.warmup, onnx, args.ort_threads, args.uncached_stream
+        )
+        if args.no_flow_stream:
+            rows += predictor_rows(preset, args.ticks, args.warmup, False, None, ablation="no_flow")
+        write_record(args.out, record)  # a run cut short keeps the presets it finished
+        print(f"predictor {preset} done", flush=True)
+    for preset in filter(None, args.policy_presets.split(",")):
+        rows += policy_rows(preset, args.ticks, args.warmup, onnx, args.ort_threads)
+        write_record(args.out, record)
+        print(f"policy {preset} done", flush=True)
+    record["complete"] = True
     print(f"\ndevice {record['device']}, {record['cpu_count']} CPU cores, JAX {jax.__version__}")
     print(f"{'what':<24} {'preset':<7} {'backend':<12} {'median ms':>10} {'p99 ms':>9}")
     for r in rows:
         print(f"{r['what']:<24} {r['preset']:<7} {r['backend']:<12} {r['median_ms']:>10.2f} "
               f"{r['p99_ms']:>9.2f}")
-    with open(args.out, "w") as f:
-        json.dump(record, f, indent=1)
+    write_record(args.out, record)
     print(f"wrote {args.out}")
     return 0
 
