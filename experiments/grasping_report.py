@@ -14,7 +14,9 @@
   methods are paired (every method grasps the same scenes): the mean over objects of the
   per-object difference in clean rate, with a normal 95 % interval over objects; with the
   predictor in the loop (condition "pred") also ours with GT against ours with predicted
-  properties.
+  properties. "Larger on OOD than ID" compares the two splits' differences (independent object
+  sets, variances added); "force closer to teleoperation" is the paired per-object difference of
+  the absolute errors with a t interval. A claim holds only where its interval excludes zero.
 - The predictor in the loop: its final voted classes per trial against the ground truth (mass
   and friction accuracy, stiffness bin exact and within one bin), over the trials it voted in.
 """
@@ -26,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.run_record import write_json
+from vitacphys_jax.policy.grasp_metrics import Z95
 
 # Paper, Table VI (tex: tab:grasp_force): (split) -> method -> (abs err, r, pairwise); retained.
 PAPER_TABLE6 = {
@@ -82,7 +85,7 @@ def paired_clean_difference(a: dict, b: dict) -> dict:
         diffs.append(ra - rb)
     d = np.asarray(diffs, float)
     mean = float(d.mean()) if d.size else float("nan")
-    half = 1.96 * float(d.std(ddof=1)) / np.sqrt(d.size) if d.size > 1 else float("nan")
+    half = Z95 * float(d.std(ddof=1)) / np.sqrt(d.size) if d.size > 1 else float("nan")
     return {"mean": mean, "low": mean - half, "high": mean + half, "n_objects": int(d.size)}
 
 
@@ -187,6 +190,8 @@ def build(config, episodes, trials, train_records, object_ids) -> dict:
                         "n_pairs": f.n_pairs,
                         "paper": PAPER_TABLE6.get((base, s), {}).get(method),
                         "paper_retained": PAPER_TABLE6.get((base, s), {}).get("kept"),
+                        "objects": list(f.objects),
+                        "abs_err_by_object": f.abs_err_by_object.tolist(),
                     }
                 )
 
@@ -281,6 +286,81 @@ def token_control(gt: dict, rev: dict, props: dict) -> dict:
     return out
 
 
+def _verdict(low: float, high: float) -> str:
+    """holds / refuted / unclear of a claim "difference > 0" from its 95 % interval."""
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return "unclear"
+    return "holds" if low > 0 else ("refuted" if high < 0 else "unclear")
+
+
+def gap_finding(diff_id: dict, diff_ood: dict) -> dict:
+    """Is ours' clean-rate advantage over ACT larger on OOD than on ID? The two splits hold other
+    objects, so their paired differences (`paired_clean_difference`) are independent: the gap's
+    normal 95 % interval adds their variances."""
+    gap = diff_ood["mean"] - diff_id["mean"]
+    se = [(d["high"] - d["low"]) / (2 * Z95) for d in (diff_id, diff_ood)]
+    half = Z95 * float(np.hypot(*se))
+    return {
+        "claim": "Ours' advantage over ACT in clean success is larger on OOD than ID",
+        "numbers": {"ood_minus_id": gap, "low": gap - half, "high": gap + half},
+        "verdict": _verdict(gap - half, gap + half),
+    }
+
+
+def force_findings(table6: list[dict]) -> list[dict]:
+    """Ours' OOD force closer to teleoperation than ACT's: the paired per-object difference of
+    the absolute errors (ours - ACT) over the objects both grasp cleanly, with a t 95 % interval
+    (a handful of objects). Rows without per-object errors (records from before they were kept)
+    cannot be tested."""
+    import scipy.stats
+
+    rows = {(r["comparison"], r["split"], r["method"]): r for r in table6}
+    a, b = rows.get(("ACT vs. Ours", "OOD", "phys")), rows.get(("ACT vs. Ours", "OOD", "act"))
+    if a is None or b is None:
+        return []
+    numbers = {"ours": a["abs_err"], "act": b["abs_err"], "retained": a["retained"]}
+    claim = (
+        "On OOD objects both grasp cleanly, ours' force is closer to teleoperation than ACT's "
+        "(Table VI abs. err.)"
+    )
+    if not (np.isfinite(a["abs_err"]) and np.isfinite(b["abs_err"])):
+        return [{"claim": claim, "numbers": numbers, "verdict": "no common clean object"}]
+    if "abs_err_by_object" not in a or "abs_err_by_object" not in b:
+        verdict = "untested (this record keeps no per-object errors)"
+        return [{"claim": claim, "numbers": numbers, "verdict": verdict}]
+    if a["objects"] != b["objects"]:
+        raise ValueError("force_findings: the two Table VI rows retain other objects")
+    d = np.asarray(a["abs_err_by_object"]) - np.asarray(b["abs_err_by_object"])
+    mean = float(d.mean())
+    half = (
+        float(scipy.stats.t.ppf(0.975, d.size - 1) * d.std(ddof=1) / np.sqrt(d.size))
+        if d.size > 1
+        else float("nan")
+    )
+    numbers.update(ours_minus_act=mean, low=mean - half, high=mean + half)
+    # The claim is "ours' error is smaller": the difference below 0.
+    return [{"claim": claim, "numbers": numbers, "verdict": _verdict(-mean - half, -mean + half)}]
+
+
+def revise_findings(results: dict) -> dict:
+    """`results` with the two findings above recomputed from its stored numbers (the ID and OOD
+    clean-rate differences, the Table VI rows), so that a record made before they carried an
+    interval is reported by the current rule; a current record comes back unchanged."""
+    findings = list(results["findings"])
+    diff = {
+        f["claim"].rsplit(" on ", 1)[1]: f["numbers"]
+        for f in findings
+        if f["claim"].startswith("Ours (GT properties) grasps cleanly more often than ACT on ")
+    }
+    revised = {}
+    if "ID" in diff and "OOD" in diff:
+        g = gap_finding(diff["ID"], diff["OOD"])
+        revised[g["claim"]] = g
+    for f in force_findings(results["table6"]):
+        revised[f["claim"]] = f
+    return {**results, "findings": [revised.get(f["claim"], f) for f in findings]}
+
+
 def evaluate_findings(by_split, table6, props=None) -> list[dict]:
     """The paper's grasping claims, each with its numbers and a verdict."""
     out = []
@@ -290,37 +370,16 @@ def evaluate_findings(by_split, table6, props=None) -> list[dict]:
             s: paired_clean_difference(ours[s], act[s]) for s in SPLITS if ours[s]["outcome"].size
         }
         for s, d in diff.items():
-            holds = d["low"] > 0
             out.append(
                 {
                     "claim": f"Ours (GT properties) grasps cleanly more often than ACT on {s}",
                     "numbers": d,
-                    "verdict": "holds" if holds else ("refuted" if d["high"] < 0 else "unclear"),
+                    "verdict": _verdict(d["low"], d["high"]),
                 }
             )
         if "ID" in diff and "OOD" in diff:
-            gap = diff["OOD"]["mean"] - diff["ID"]["mean"]
-            out.append(
-                {
-                    "claim": "Ours' advantage over ACT in clean success is larger on OOD than ID",
-                    "numbers": {"ood_minus_id": gap},
-                    "verdict": "holds" if gap > 0 else "not shown",
-                }
-            )
-    rows = {(r["comparison"], r["split"], r["method"]): r for r in table6}
-    a, b = rows.get(("ACT vs. Ours", "OOD", "phys")), rows.get(("ACT vs. Ours", "OOD", "act"))
-    if a is not None and b is not None:
-        ok = np.isfinite(a["abs_err"]) and np.isfinite(b["abs_err"])
-        out.append(
-            {
-                "claim": "On OOD objects both grasp cleanly, ours' force is closer to "
-                "teleoperation than ACT's (Table VI abs. err.)",
-                "numbers": {"ours": a["abs_err"], "act": b["abs_err"], "retained": a["retained"]},
-                "verdict": ("holds" if a["abs_err"] < b["abs_err"] else "refuted")
-                if ok
-                else "no common clean object",
-            }
-        )
+            out.append(gap_finding(diff["ID"], diff["OOD"]))
+    out += force_findings(table6)
     rev = by_split.get(("phys", "reversed"))
     if rev is not None and by_split.get(("phys", "gt")) is not None and props is not None:
         both = {
@@ -353,9 +412,7 @@ def evaluate_findings(by_split, table6, props=None) -> list[dict]:
                     "claim": "Ground-truth properties give higher success than predicted ones "
                     f"on {s} (clean rate)",
                     "numbers": d,
-                    "verdict": "holds"
-                    if d["low"] > 0
-                    else ("refuted" if d["high"] < 0 else "unclear"),
+                    "verdict": _verdict(d["low"], d["high"]),
                 }
             )
     else:

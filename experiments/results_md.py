@@ -52,7 +52,7 @@ import sys
 from pathlib import Path
 
 from data_pipeline.splits import OBJECT_CV
-from experiments import paired, paper_reference, tables
+from experiments import grasping_report, paired, paper_reference, tables
 from experiments.findings import evaluate_findings
 from experiments.ladder_table import ladder_markdown
 from experiments.run_record import (
@@ -612,7 +612,9 @@ def grasping_command(run_dir: Path, config: dict, results: dict) -> str:
 
 def grasping_section(run_dir: Path) -> list[str]:
     """The grasping experiment's generated tables (experiments/grasping_report.py) and where
-    they ran: the policy results of Sec. V-B (outcomes figure, Table VI)."""
+    they ran: the policy results of Sec. V-B (outcomes figure, Table VI). Rendered from the
+    record's numbers with the current findings' rules (`grasping_report.revise_findings`), not
+    copied from its stored table."""
     results, config = read_json(run_dir / "results.json"), read_json(run_dir / "config.json")
     dev = config.get("device", {})
     where = dev.get("label", "unknown device")
@@ -628,7 +630,7 @@ def grasping_section(run_dir: Path) -> list[str]:
             f"figures `outcomes.png` and `force_trend.png` in its record `{run_dir.name}`)."
         ),
         "",
-        results["table_md"].rstrip("\n"),
+        grasping_report.markdown(grasping_report.revise_findings(results)).rstrip("\n"),
         "",
     ]
 

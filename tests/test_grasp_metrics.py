@@ -147,6 +147,8 @@ def test_force_agreement_hand_worked():
     np.testing.assert_allclose(a.means, [0.3, 0.5, 0.5])
     np.testing.assert_allclose(a.abs_err, 0.1)
     np.testing.assert_allclose(a.abs_err_trials, (0.1 + 0.1 + 0.1 + 0.1 + 0.2) / 5)
+    # per object, the mean trial error: object 0 (|0.2-0.3| + |0.4-0.3|) / 2, 1: 0.1, 2: 0.2
+    np.testing.assert_allclose(a.abs_err_by_object, [0.1, 0.1, 0.2])
     # pairs (0,1) right, (0,2) right, (1,2) tied means: wrong by default, left out on request
     assert a.pairwise == pytest.approx(2 / 3) and a.n_pairs == 3
     a_ex, _ = gm.force_agreement(fa, ca, fb, cb, ids, ref, method_ties="exclude")

@@ -3,6 +3,7 @@ training sampler and the grasping report's statistics (no physics)."""
 
 import numpy as np
 import pytest
+import scipy.stats
 
 jax = pytest.importorskip("jax")
 import jax.numpy as jnp
@@ -158,7 +159,7 @@ def test_paired_clean_difference_by_hand():
     b = {"object_id": ids, "outcome": np.array([0, 2, 2, 2, 2, 2])}
     d = grasping_report.paired_clean_difference(a, b)
     per_object = np.array([0.5, 0.5, 0.0])
-    half = 1.96 * per_object.std(ddof=1) / np.sqrt(3)
+    half = scipy.stats.norm.ppf(0.975) * per_object.std(ddof=1) / np.sqrt(3)
     assert d["mean"] == pytest.approx(per_object.mean())
     assert d["low"] == pytest.approx(per_object.mean() - half)
     assert d["n_objects"] == 3

@@ -201,6 +201,8 @@ class ForceAgreement:
       constant side). pairwise: ordering accuracy over `n_pairs` object pairs (NaN if none).
     n_retained / n_evaluated = retained_ratio. objects, means, references: the retained objects
       (sorted) and their per-object mean forces and references, float64 `(n_retained,)`.
+    abs_err_by_object: `(n_retained,)` per retained object, the mean over its clean trials of
+      |force - reference| (two methods' rows pair object by object).
     """
 
     abs_err: float
@@ -214,6 +216,7 @@ class ForceAgreement:
     objects: tuple
     means: np.ndarray
     references: np.ndarray
+    abs_err_by_object: np.ndarray
 
 
 def _pearson(x: np.ndarray, y: np.ndarray) -> float:
@@ -322,6 +325,7 @@ def force_agreement(
             objects=tuple(retained),
             means=means,
             references=refs.copy(),
+            abs_err_by_object=np.array([np.mean(e) for e in trial_err], np.float64),
         )
 
     return row(per_A), row(per_B)
