@@ -31,7 +31,10 @@ whole episode.
 instead of the folds (`data_pipeline.splits.make_split`, OOD-pair objects excluded): fitted on
 each seed's training objects, scored on its test objects with the model table's metrics
 (`vitacphys_jax.metrics`: accuracy, and Pearson r and MAPE of stiffness in N/mm), mean and std
-over seeds, so that a probe's row sits beside the model's row of the same protocol.
+over seeds, so that a probe's row sits beside the model's row of the same protocol. On a simulated
+dataset these splits also get a "truth" row: the same classifiers and regression on the
+simulator's true mass, stiffness and friction, i.e. how far the measured labels let even a
+perfect reader of the physics go (the labels' measurement noise sets that ceiling, not the data).
 """
 
 from __future__ import annotations
@@ -111,6 +114,23 @@ def appearance_features(rows: list[dict]) -> dict[str, np.ndarray]:
         ]
         out[r["object_id"]] = np.concatenate([np.log(dims), [np.log(dims).sum()], *onehot])
     return out
+
+
+TRUTH_COLUMNS = ("sim_mass_g", "sim_stiffness_n_per_mm", "sim_friction")
+
+
+def truth_features(rows: list[dict]) -> dict[str, np.ndarray] | None:
+    """object_id -> the simulator's true parameters (log mass, log stiffness, friction), or None
+    when objects.csv lacks them (a real rig's). A probe on these reads what a model that knew the
+    physics exactly could score against the measured labels: the labels' own ceiling."""
+    if not all(isinstance(r.get(c), float) for r in rows for c in TRUTH_COLUMNS):
+        return None
+    return {
+        r["object_id"]: np.array(
+            [np.log(r["sim_mass_g"]), np.log(r["sim_stiffness_n_per_mm"]), r["sim_friction"]]
+        )
+        for r in rows
+    }
 
 
 def window_frames(length: int, contact: int) -> np.ndarray:
@@ -293,7 +313,19 @@ def split_scores(
     return prediction_scores(predictions, ym, yf, stiffness, test)
 
 
-PROBE_FEATURES = ("tactile", "appearance", "baseline")
+PROBE_FEATURES = ("tactile", "appearance", "baseline", "truth")
+
+
+def _split_feature_sets(xt, xa, groups, objects) -> dict[str, np.ndarray | None]:
+    """The split probes' feature sets (PROBE_FEATURES) of the rows: "appearance" left out
+    without appearance columns, "truth" without the simulator's parameters."""
+    features = dict(zip(PROBE_FEATURES[:3], (xt, xa, None)))
+    if xa.shape[-1] == 0:
+        del features["appearance"]
+    truth = truth_features(objects)
+    if truth is not None:
+        features["truth"] = np.stack([truth[g] for g in groups])
+    return features
 
 
 def split_probe_rows(
@@ -310,9 +342,10 @@ def split_probe_rows(
     its K folds (every object once), as the models' are (experiments.cross_validation).
 
     Feature sets PROBE_FEATURES: "tactile", "appearance" (left out when the objects table has no
-    appearance columns) and "baseline" (majority class, constant stiffness). Rows are assigned by
-    object, so only object-level protocols (OBJECT_PROTOCOLS) apply; the split of seed s is the
-    model's (`make_split(protocol, objects, ..., s, ood)`).
+    appearance columns), "baseline" (majority class, constant stiffness) and "truth" (the
+    simulator's true parameters, `truth_features`; left out for a real rig's table). Rows are
+    assigned by object, so only object-level protocols (OBJECT_PROTOCOLS) apply; the split of
+    seed s is the model's (`make_split(protocol, objects, ..., s, ood)`).
     """
     from data_pipeline.splits import make_split
 
@@ -322,9 +355,7 @@ def split_probe_rows(
         )
     xt, xa, ym, yf, groups, stiffness = episode_table(dataset_dir, windows)
     objects = read_objects_table(dataset_dir)
-    features = dict(zip(PROBE_FEATURES, (xt, xa, None)))
-    if xa.shape[-1] == 0:
-        del features["appearance"]
+    features = _split_feature_sets(xt, xa, groups, objects)
     if (protocol == "object_cv") != (folds is not None):
         raise ValueError(f"folds={folds!r}: folds are given exactly for protocol 'object_cv'")
     per_seed: dict[str, list[dict]] = {name: [] for name in features}
@@ -362,9 +393,7 @@ def split_probe_per_object(
         raise ValueError(f"protocol={protocol!r}: per-object probes need one split per seed")
     xt, xa, ym, yf, groups, stiffness = episode_table(dataset_dir, True)
     objects = read_objects_table(dataset_dir)
-    features = dict(zip(PROBE_FEATURES, (xt, xa, None)))
-    if xa.shape[-1] == 0:
-        del features["appearance"]
+    features = _split_feature_sets(xt, xa, groups, objects)
     out: dict[int, dict[str, dict[str, dict]]] = {}
     for seed in seeds:
         split = make_split(protocol, objects, groups, seed, ood)

@@ -17,6 +17,7 @@ PROBE_LABELS = {
     "baseline": "Majority class / constant stiffness",
     "tactile": "Probe: logistic / ridge on tactile summaries",
     "appearance": "Probe: logistic / ridge on appearance columns",
+    "truth": "Ceiling: logistic / ridge on the simulator's true parameters",
 }
 
 
@@ -27,7 +28,7 @@ def _better(metric: str, a: float, b: float) -> bool:
 
 def probe_rows(probe: Mapping[str, Mapping]) -> list[dict]:
     """Row results (tables.lines_for's input) of the probe's feature sets, tactile first."""
-    order = [k for k in ("tactile", "baseline", "appearance") if k in probe]
+    order = [k for k in ("tactile", "baseline", "appearance", "truth") if k in probe]
     return [
         {
             "label": PROBE_LABELS.get(k, k),

@@ -68,3 +68,31 @@ def test_folds_keep_each_object_whole(table):
     for g in np.unique(groups):
         assert len(np.unique(fold[groups == g])) == 1
     assert sorted(np.bincount(fold)) == [16] * 5
+
+
+def test_truth_features_are_the_simulators_parameters_per_object():
+    rows = [
+        {
+            "object_id": "cup",
+            "sim_mass_g": 20.0,
+            "sim_stiffness_n_per_mm": 0.5,
+            "sim_friction": 0.4,
+        },
+        {
+            "object_id": "can",
+            "sim_mass_g": 400.0,
+            "sim_stiffness_n_per_mm": 80.0,
+            "sim_friction": 0.3,
+        },
+    ]
+    truth = learnability.truth_features(rows)
+    np.testing.assert_allclose(truth["cup"], [np.log(20.0), np.log(0.5), 0.4])
+    np.testing.assert_allclose(truth["can"], [np.log(400.0), np.log(80.0), 0.3])
+    xt, xa = np.zeros((3, 2)), np.zeros((3, 0))
+    sets = learnability._split_feature_sets(xt, xa, np.array(["can", "cup", "can"]), rows)
+    assert list(sets) == ["tactile", "baseline", "truth"]  # no appearance columns
+    np.testing.assert_allclose(sets["truth"], np.stack([truth["can"], truth["cup"], truth["can"]]))
+    # a real rig's table has no simulator: no truth row
+    real = [{k: v for k, v in r.items() if k != "sim_friction"} for r in rows]
+    assert learnability.truth_features(real) is None
+    assert "truth" not in learnability._split_feature_sets(xt, xa, np.array(["cup"]), real)
