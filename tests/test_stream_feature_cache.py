@@ -115,10 +115,22 @@ def test_cached_stream_equals_the_whole_window_predictor(ablation):
             np.testing.assert_allclose(got[k], ref, rtol=RTOL, atol=PROB_ATOL, err_msg=k)
 
 
-def test_single_trial_cached_stream_skips_before_contact_and_matches_the_window():
+@pytest.mark.parametrize("ablation", ["none", "no_visual_flow"])
+def test_single_trial_cached_stream_skips_before_contact_and_matches_the_window(
+    ablation, monkeypatch
+):
     """Without vmap the step's contact branch is a real skip: the rings are left as they were
-    before contact, and the predictions still match the whole window's."""
-    cfg, variables = tiny("none")
+    before contact, and the predictions still match the whole window's. A model without the
+    visual motion stream has the host compute the tactile flow only."""
+    kinds = set()
+    host = ps._host_pair_flow
+
+    def recording(*args, **kwargs):
+        kinds.add(kwargs["kinds"])
+        return host(*args, **kwargs)
+
+    monkeypatch.setattr(ps, "_host_pair_flow", recording)
+    cfg, variables = tiny(ablation)
     predict = make_predict(cfg)
     rgb, tactile = episode(seed=3, T=12, c=4)
     text, mask = text_prior(cfg, 0)
@@ -137,6 +149,7 @@ def test_single_trial_cached_stream_skips_before_contact_and_matches_the_window(
             continue
         np.testing.assert_allclose(out.mass_probs, want["mass_probs"][t - 4], RTOL, PROB_ATOL)
         np.testing.assert_allclose(out.stiffness, want["stiffness"][t - 4], rtol=RTOL)
+    assert kinds == ({("rgb", "tactile")} if ablation == "none" else {("tactile",)})
 
 
 def test_a_feature_cache_state_needs_a_feature_predict():

@@ -43,8 +43,9 @@ a timestamp in float32 seconds):
    (e-2, e) stays in a 28-slot ring at slot e % 28 (a window reads pair ends t-26..t), (c, c+1)
    in its own slot: the flow fields (whole window) or their motion features (feature cache).
    With the cache, the zero flow's motion features (the window's steps before c + 1) are those
-   encoded at the contact frame itself, which brings no pair: its flow is zero. Without a motion
-   stream in the model, no flow is computed.
+   encoded at the contact frame itself, which brings no pair: its flow is zero. With the cache
+   only the flows the model's motion streams read are computed (`no_visual_flow`: the pads'
+   pair only); without a motion stream, none.
    The flow is OpenCV's Farneback on the host (`vitacphys_jax.flow`, the same
    function and parameters as the training data's flow cache), called through
    `jax.pure_callback` with `vmap_method="broadcast_all"`: under vmap the host gets the whole
@@ -390,8 +391,15 @@ def _check_cacheable(predict: FeaturePredict) -> None:
 # ------------------------------------------------------------------------------ host flow
 
 
-def _host_pair_flow(prev_rgb, next_rgb, prev_tactile, next_tactile, needed, *, config):
-    """NumPy side of `pair_flow`: rows where `needed` get Farneback, the others zeros."""
+FLOW_KINDS = ("rgb", "tactile")
+MOTION_STREAM_OF = {"rgb": "visual_motion", "tactile": "tactile_motion"}  # the stream each feeds
+
+
+def _host_pair_flow(
+    prev_rgb, next_rgb, prev_tactile, next_tactile, needed, *, config, kinds=FLOW_KINDS
+):
+    """NumPy side of `pair_flow`: rows where `needed` get Farneback of the `kinds` asked for,
+    the others zeros."""
     needed = np.asarray(needed, bool)
     lead = needed.shape
     rgb_flow = np.zeros((*lead, *RGB_FLOW_SHAPE), np.float16)
@@ -404,8 +412,10 @@ def _host_pair_flow(prev_rgb, next_rgb, prev_tactile, next_tactile, needed, *, c
     tactile_rows = tactile_flow.reshape(-1, *TACTILE_FLOW_SHAPE)
 
     def one_row(i):
-        rgb_rows[i] = rgb_pair_flow(to_gray(prev_rgb[i]), to_gray(next_rgb[i]), config)
-        tactile_rows[i] = tactile_pair_flow(prev_tactile[i], next_tactile[i], config)
+        if "rgb" in kinds:
+            rgb_rows[i] = rgb_pair_flow(to_gray(prev_rgb[i]), to_gray(next_rgb[i]), config)
+        if "tactile" in kinds:
+            tactile_rows[i] = tactile_pair_flow(prev_tactile[i], next_tactile[i], config)
 
     rows = np.flatnonzero(needed.reshape(-1))
     if len(rows) > 1:
@@ -429,7 +439,15 @@ def _flow_threads() -> concurrent.futures.ThreadPoolExecutor:
 
 
 def pair_flow(
-    prev_rgb, next_rgb, prev_tactile, next_tactile, needed, config: FlowConfig, *, host=None
+    prev_rgb,
+    next_rgb,
+    prev_tactile,
+    next_tactile,
+    needed,
+    config: FlowConfig,
+    *,
+    host=None,
+    kinds: tuple[str, ...] = FLOW_KINDS,
 ):
     """Farneback flow of one frame pair per trial, on the host (jittable, vmappable).
 
@@ -438,14 +456,19 @@ def pair_flow(
     Returns rgb_flow `(..., 90, 160, 2)` and tactile_flow `(..., 180, 40, 2)` float16, equal to
     `data_pipeline.flow_cache.compute_episode_flow`'s for the same frames. host: the NumPy
     function called with the batch (default `_host_pair_flow`; tests wrap it to count calls).
+    kinds: the flows computed, of FLOW_KINDS ("rgb", "tactile"); the other comes back zero (a
+    model without a visual motion stream needs no wrist-image Farneback).
     """
     lead = jnp.shape(needed)
     shapes = (
         jax.ShapeDtypeStruct((*lead, *RGB_FLOW_SHAPE), jnp.float16),
         jax.ShapeDtypeStruct((*lead, *TACTILE_FLOW_SHAPE), jnp.float16),
     )
+    unknown = set(kinds) - set(FLOW_KINDS)
+    if unknown:
+        raise ValueError(f"pair_flow: kinds {sorted(unknown)} not in {FLOW_KINDS}")
     return jax.pure_callback(
-        functools.partial(host or _host_pair_flow, config=config),
+        functools.partial(host or _host_pair_flow, config=config, kinds=tuple(kinds)),
         shapes,
         prev_rgb,
         next_rgb,
@@ -472,10 +495,11 @@ class _Taken(NamedTuple):
 
 
 def _take_frame(
-    state: StreamState, frame: Frame, config: StreamConfig, *, flow: bool = True
+    state: StreamState, frame: Frame, config: StreamConfig, *, flows=FLOW_KINDS
 ) -> tuple[StreamState, _Taken]:
     """The frame into the contact detector and the raw frame ring, and the newest flow pair on
-    the host (with `flow`). The flow and feature rings are the caller's."""
+    the host (the `flows` of FLOW_KINDS; none: no host call). The flow and feature rings are the
+    caller's."""
     rgb = jnp.asarray(frame.rgb, jnp.uint8)
     tactile = jnp.asarray(frame.tactile, jnp.uint8)
     onset, in_contact = contact.update(state.onset, tactile, config.contact)
@@ -486,7 +510,7 @@ def _take_frame(
     slots = state.rgb_ring.shape[0]  # 30, or 2 with the feature cache
     prev = jnp.where(stride_pair, t - STRIDE, c) % slots
     rgb_flow = tactile_flow = None
-    if flow:
+    if flows:
         rgb_flow, tactile_flow = pair_flow(
             state.rgb_ring[prev],
             rgb,
@@ -494,6 +518,7 @@ def _take_frame(
             tactile,
             stride_pair | first_pair,
             config.flow,
+            kinds=tuple(flows),
         )
     state = state.replace(
         onset=onset,
@@ -671,8 +696,9 @@ def _cached_prediction(variables, state: StreamState, frame: Frame, predict, con
             "whole windows (e.g. onnx_export.onnx_predict)"
         )
     _, motion_streams = _split_streams(predict)
-    # Without a motion stream no flow is read: no host call.
-    state, new = _take_frame(state, frame, config, flow=bool(motion_streams))
+    # Only the flows the model's motion streams read are computed; without one, no host call.
+    flows = tuple(k for k, stream in MOTION_STREAM_OF.items() if stream in motion_streams)
+    state, new = _take_frame(state, frame, config, flows=flows)
     t, c = state.onset.t - 1, state.onset.onset
     in_contact = c >= 0
     step = {"rgb": new.rgb[None], "tactile": new.tactile[None, ..., None]}
