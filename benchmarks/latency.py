@@ -11,7 +11,8 @@ on the weights), each as the median and p99 of >= 200 ticks after a warm-up that
   "jax-uncached" and "onnx-uncached" (with --uncached-stream, for comparison): the model on the
   whole window, its 14 frames and 14 flows re-encoded every tick; "stream
   (no_flow)" (with --no-flow-stream): the cached JAX stream of the same preset without its two
-  flow streams (`ablation=no_flow`), which computes no flow: a tick without the host flow;
+  flow streams (`ablation=no_flow`), which computes no flow: a tick without the host flow; and
+  likewise the stream of each `--stream-ablations` model (no_visual_flow: the pads' flow only);
 - model: the predictor alone on one window (jit(make_predict) / an onnxruntime session);
 - flow: the host Farneback of one new pair (wrist image and three pads), the stream's host path;
 - policy: `policy.objective.predict` on one frame (jit) / its onnxruntime session.
@@ -23,6 +24,7 @@ default device; onnxruntime on the CPU). The results file is rewritten after eac
 
   python benchmarks/latency.py [--presets tiny,cpu] [--policy-presets tiny,cpu,paper]
       [--ticks 200] [--warmup 10] [--no-onnx] [--uncached-stream] [--no-flow-stream]
+      [--stream-ablations no_visual_flow]
       [--out latency.json]
 """
 
@@ -223,6 +225,12 @@ def main(argv=None) -> int:
         help="also time the JAX stream of each preset's model without its flow streams "
         "(ablation no_flow): the tick without the host flow",
     )
+    parser.add_argument(
+        "--stream-ablations",
+        default="",
+        help="comma-separated ablations whose cached JAX stream is timed too (e.g. "
+        "no_visual_flow: the tick with the pads' flow only)",
+    )
     parser.add_argument("--ort-threads", type=int, default=None)
     # --json: the other benchmarks' spelling of the results file
     parser.add_argument("--out", "--json", default="latency.json")
@@ -248,8 +256,9 @@ def main(argv=None) -> int:
         rows += predictor_rows(
             preset, args.ticks, args.warmup, onnx, args.ort_threads, args.uncached_stream
         )
-        if args.no_flow_stream:
-            rows += predictor_rows(preset, args.ticks, args.warmup, False, None, ablation="no_flow")
+        ablations = ["no_flow"] * args.no_flow_stream + args.stream_ablations.split(",")
+        for ablation in filter(None, ablations):
+            rows += predictor_rows(preset, args.ticks, args.warmup, False, None, ablation=ablation)
         write_record(args.out, record)  # a run cut short keeps the presets it finished
         print(f"predictor {preset} done", flush=True)
     for preset in filter(None, args.policy_presets.split(",")):
