@@ -199,6 +199,20 @@ def _classifier():
     return make_pipeline(StandardScaler(), LogisticRegression(C=0.5, max_iter=2000))
 
 
+def _boosted_classifier():
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    # Fixed seed: the same split gives the same probe (boosting subsamples only with early
+    # stopping, which the small training sets turn on).
+    return HistGradientBoostingClassifier(max_iter=200, learning_rate=0.05, random_state=0)
+
+
+def _boosted_regressor():
+    from sklearn.ensemble import HistGradientBoostingRegressor
+
+    return HistGradientBoostingRegressor(max_iter=200, learning_rate=0.05, random_state=0)
+
+
 def _regressor():
     from sklearn.linear_model import Ridge
     from sklearn.pipeline import make_pipeline
@@ -262,22 +276,27 @@ def split_predictions(
     stiffness: np.ndarray,
     train: np.ndarray,
     test: np.ndarray,
+    boosted: bool = False,
 ) -> dict[str, np.ndarray]:
     """One split's predictions for its test rows from one feature set `X` `(E, F)` (None: the
     majority class and the constant mean log stiffness of the training rows): "mass", "friction"
-    classes and "stiffness" in N/mm; train, test: row indices."""
+    classes and "stiffness" in N/mm; train, test: row indices. boosted: gradient-boosted trees
+    (scikit-learn's histogram boosting) in place of the logistic and ridge regressions."""
+    classifier, regressor = (
+        (_boosted_classifier, _boosted_regressor) if boosted else (_classifier, _regressor)
+    )
     out = {}
     for name, y in (("mass", ym), ("friction", yf)):
         # A training set of one class (small datasets, a fold) admits no classifier: predict it.
         if X is None or np.unique(y[train]).size < 2:
             out[name] = np.full(test.size, np.bincount(y[train]).argmax())
         else:
-            out[name] = _classifier().fit(X[train], y[train]).predict(X[test])
+            out[name] = classifier().fit(X[train], y[train]).predict(X[test])
     log_k = np.log(stiffness)
     if X is None:
         log_pred = np.full(test.size, log_k[train].mean())
     else:
-        log_pred = _regressor().fit(X[train], log_k[train]).predict(X[test])
+        log_pred = regressor().fit(X[train], log_k[train]).predict(X[test])
     out["stiffness"] = np.exp(log_pred)
     return out
 
@@ -313,18 +332,22 @@ def split_scores(
     return prediction_scores(predictions, ym, yf, stiffness, test)
 
 
-PROBE_FEATURES = ("tactile", "appearance", "baseline", "truth")
+PROBE_FEATURES = ("tactile", "appearance", "baseline", "truth", "tactile_boosted")
+BOOSTED = "tactile_boosted"  # the tactile summaries read by gradient-boosted trees
 
 
-def _split_feature_sets(xt, xa, groups, objects) -> dict[str, np.ndarray | None]:
+def _split_feature_sets(xt, xa, groups, objects, boosted=False) -> dict[str, np.ndarray | None]:
     """The split probes' feature sets (PROBE_FEATURES) of the rows: "appearance" left out
-    without appearance columns, "truth" without the simulator's parameters."""
+    without appearance columns, "truth" without the simulator's parameters, "tactile_boosted"
+    unless `boosted`."""
     features = dict(zip(PROBE_FEATURES[:3], (xt, xa, None)))
     if xa.shape[-1] == 0:
         del features["appearance"]
     truth = truth_features(objects)
     if truth is not None:
         features["truth"] = np.stack([truth[g] for g in groups])
+    if boosted:
+        features[BOOSTED] = xt
     return features
 
 
@@ -335,6 +358,7 @@ def split_probe_rows(
     windows: bool = True,
     ood: str = "exclude",
     folds: int | None = None,
+    boosted: bool = False,
 ) -> dict[str, list[dict]]:
     """The probes on the experiments' splits: {feature set: [scores of each seed]}.
 
@@ -343,9 +367,11 @@ def split_probe_rows(
 
     Feature sets PROBE_FEATURES: "tactile", "appearance" (left out when the objects table has no
     appearance columns), "baseline" (majority class, constant stiffness) and "truth" (the
-    simulator's true parameters, `truth_features`; left out for a real rig's table). Rows are
-    assigned by object, so only object-level protocols (OBJECT_PROTOCOLS) apply; the split of
-    seed s is the model's (`make_split(protocol, objects, ..., s, ood)`).
+    simulator's true parameters, `truth_features`; left out for a real rig's table), and with
+    `boosted` "tactile_boosted" (the tactile summaries in gradient-boosted trees: what a
+    nonlinear reader of the same summaries finds). Rows are assigned by object, so only
+    object-level protocols (OBJECT_PROTOCOLS) apply; the split of seed s is the model's
+    (`make_split(protocol, objects, ..., s, ood)`).
     """
     from data_pipeline.splits import make_split
 
@@ -355,7 +381,7 @@ def split_probe_rows(
         )
     xt, xa, ym, yf, groups, stiffness = episode_table(dataset_dir, windows)
     objects = read_objects_table(dataset_dir)
-    features = _split_feature_sets(xt, xa, groups, objects)
+    features = _split_feature_sets(xt, xa, groups, objects, boosted)
     if (protocol == "object_cv") != (folds is not None):
         raise ValueError(f"folds={folds!r}: folds are given exactly for protocol 'object_cv'")
     per_seed: dict[str, list[dict]] = {name: [] for name in features}
@@ -370,7 +396,10 @@ def split_probe_rows(
             ]
         test = np.concatenate([s.test for s in splits])
         for name, X in features.items():
-            parts = [split_predictions(X, ym, yf, stiffness, s.train, s.test) for s in splits]
+            parts = [
+                split_predictions(X, ym, yf, stiffness, s.train, s.test, name == BOOSTED)
+                for s in splits
+            ]
             pooled = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
             per_seed[name].append(prediction_scores(pooled, ym, yf, stiffness, test))
     return per_seed
@@ -420,11 +449,12 @@ def split_probe(
     protocol: str = "held_out_object",
     seeds: tuple[int, ...] = (0, 1, 2),
     windows: bool = True,
+    boosted: bool = False,
 ) -> dict:
     """`split_probe_rows` as {feature set: {metric: (mean, std over seeds)}}."""
     from vitacphys_jax import metrics
 
-    rows = split_probe_rows(dataset_dir, protocol, seeds, windows)
+    rows = split_probe_rows(dataset_dir, protocol, seeds, windows, boosted=boosted)
     return {name: metrics.aggregate_seeds(r) for name, r in rows.items()}
 
 
@@ -461,14 +491,14 @@ def format_split_table(r: dict, protocol: str, seeds: tuple[int, ...], unit: str
     look-based MAPE can reach 1e12), so that the printout stays readable and splittable."""
     lines = [
         f"{protocol} splits, seeds {list(seeds)}, one row per {unit[:-1]}; mean +- std",
-        f"{'features':11s}" + "".join(f" {c:>24s}" for c in _SPLIT_COLUMNS),
+        f"{'features':15s}" + "".join(f" {c:>24s}" for c in _SPLIT_COLUMNS),
     ]
     for name, m in r.items():
         cells = (
             f" {m[c][0]:>15.3f} +- {m[c][1]:<5.3f}" if np.isfinite(m[c][0]) else f" {'-':>24s}"
             for c in _SPLIT_COLUMNS
         )
-        lines.append(f"{name:11s}" + "".join(cells))
+        lines.append(f"{name:15s}" + "".join(cells))
     return "\n".join(lines)
 
 
@@ -494,12 +524,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--json", default=None, help="with --split: also write the table to this JSON file"
     )
+    parser.add_argument(
+        "--boosted",
+        action="store_true",
+        help="with --split: also the tactile summaries in gradient-boosted trees",
+    )
     args = parser.parse_args(argv)
     if args.split:
         seeds = tuple(int(x) for x in args.seeds.split(","))
         if len(seeds) < 2:
             parser.error("--split needs at least two --seeds (mean and std over seeds)")
-        r = split_probe(args.dataset, args.split, seeds, args.windows)
+        r = split_probe(args.dataset, args.split, seeds, args.windows, args.boosted)
         print(format_split_table(r, args.split, seeds, "windows" if args.windows else "episodes"))
         if args.json:
             out = {

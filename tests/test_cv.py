@@ -227,8 +227,9 @@ def test_ladder_reuses_the_cv_row_and_scores_the_probe_on_its_folds(cv_run, data
     results = read(out / "results.json")
     assert [r["key"] for r in results["rows"]] == ["ours"]
     probe = results["probe"]
-    # the synthetic dataset has no appearance columns: no appearance probe
-    assert set(probe) == {"tactile", "baseline"}
+    # the synthetic dataset has no appearance columns (no appearance probe) but the simulator's
+    # parameters (the truth ceiling)
+    assert set(probe) == {"tactile", "baseline", "truth"}
     # the probe's seed is the rungs' split seed, scored on the pooled test objects of its folds
     again = learnability.split_probe_rows(dataset, "object_cv", (0,), True, folds=FOLDS)
     for name, rows in again.items():

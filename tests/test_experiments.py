@@ -139,8 +139,9 @@ def test_per_object_puts_the_network_beside_the_probes_of_the_same_split(held, d
         for r in rows:
             assert r["network"] == recorded[r["object"]]
         # the probes' per-object accuracies, weighted by windows, are their whole-split scores
-        # (the synthetic objects table has no appearance columns: no appearance probe)
-        for name in set(overall) - {"baseline"}:
+        # (the synthetic objects table has no appearance columns: no appearance probe; the
+        # truth ceiling is not one of per_object's readers)
+        for name in set(overall) - {"baseline", "truth"}:
             w = np.array([r[name]["windows"] for r in rows], float)
             for key in ("mass_acc", "friction_acc"):
                 acc = np.array([r[name][key] for r in rows])

@@ -251,7 +251,7 @@ def test_split_probe_scores_on_the_experiments_test_objects(tiny):
     base = learnability.split_scores(None, ym, yf, stiffness, rows_split.train, rows_split.test)
     assert base["friction_acc"] == pytest.approx(np.mean(yf[test] == majority))
     summary = learnability.split_probe(out, "held_out_object", (0, 1))
-    assert set(summary) == {"tactile", "appearance", "baseline"}
+    assert set(summary) == {"tactile", "appearance", "baseline", "truth"}
     per_seed = []
     for seed in (0, 1):
         s = make_split("held_out_object", read_objects_table(out), groups, seed)

@@ -96,3 +96,20 @@ def test_truth_features_are_the_simulators_parameters_per_object():
     real = [{k: v for k, v in r.items() if k != "sim_friction"} for r in rows]
     assert learnability.truth_features(real) is None
     assert "truth" not in learnability._split_feature_sets(xt, xa, np.array(["cup"]), real)
+
+
+def test_the_boosted_probe_reads_what_a_linear_one_cannot():
+    """Labels set by the sign of x0 * x1 (no linear boundary): the boosted trees read them on
+    held-out rows, the logistic regression stays near chance."""
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, (600, 3))
+    y = (X[:, 0] * X[:, 1] > 0).astype(int)
+    stiffness = np.exp(np.abs(X[:, 0] + X[:, 1]))  # |x0 + x1| also has no linear fit in X
+    train, test = np.arange(400), np.arange(400, 600)
+    linear = learnability.split_predictions(X, y, y, stiffness, train, test)
+    boosted = learnability.split_predictions(X, y, y, stiffness, train, test, boosted=True)
+    assert np.mean(linear["friction"] == y[test]) < 0.65
+    assert np.mean(boosted["friction"] == y[test]) > 0.9
+    err = {k: np.mean(np.abs(np.log(p["stiffness"]) - np.log(stiffness[test])))
+           for k, p in (("linear", linear), ("boosted", boosted))}
+    assert err["boosted"] < 0.5 * err["linear"]
