@@ -24,11 +24,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+from statistics import NormalDist
 
 import numpy as np
 
 from experiments.run_record import write_json
-from vitacphys_jax.policy.grasp_metrics import Z95
+
+# Two-sided 95 %; from the standard library, so that the results generator that renders these
+# findings imports no JAX.
+Z95 = NormalDist().inv_cdf(0.975)
 
 # Paper, Table VI (tex: tab:grasp_force): (split) -> method -> (abs err, r, pairwise); retained.
 PAPER_TABLE6 = {
