@@ -14,7 +14,7 @@ import h5py
 import jax
 import numpy as np
 import pytest
-from cli_helpers import read, run, tiny_synthetic_dataset
+from cli_helpers import read, run
 from scipy import stats
 from sklearn import metrics as skm
 
@@ -36,8 +36,8 @@ FOLDS = 2
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    return tiny_synthetic_dataset(tmp_path_factory)
+def dataset(tiny_dataset):
+    return tiny_dataset
 
 
 def common(dataset, out, *extra):

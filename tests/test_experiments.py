@@ -1,11 +1,12 @@
 """The experiment scripts end to end, in-process, on the tiny preset and a tiny synthetic dataset.
 
-One session-scoped dataset (its flow and text caches are built by the first run and reused) and
-one module-scoped uninterrupted held-out run that the resume tests compare against. All runs use
-the same model, seed count and epoch count (the learning-rate schedule is part of the compiled
-step), so the jitted steps compile once per protocol for the whole module (except the
-cross-entropy row, a different model). Rows with the settings of a finished row are copied from
-it (`--reuse`) rather than trained again.
+One session-scoped dataset (conftest's `tiny_dataset`, shared with tests/test_cv.py: its flow and
+text caches are built by the first run and reused) and one module-scoped uninterrupted held-out
+run that the resume tests compare against. All runs use the same model, seed count and epoch
+count (the learning-rate schedule is part of the compiled step), so the jitted steps compile once
+per protocol for the whole module (except the cross-entropy row, a different model); the tests
+that call the training loop directly build its inputs as the runner does, so they reuse them too.
+Rows with the settings of a finished row are copied from it (`--reuse`) rather than trained again.
 """
 
 import contextlib
@@ -21,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from cli_helpers import read, run, tiny_synthetic_dataset
+from cli_helpers import read, run
 from scipy import stats
 from sklearn import metrics as skm
 
@@ -48,10 +49,16 @@ from experiments.cli import INCOMPLETE_EXIT_CODE, parse_options
 from experiments.data_prep import DataIdentity, describe_text_source, prepare_data
 from experiments.run_record import PhaseTimer
 from experiments.runner import plan_rows
-from experiments.training import Controls, RunIncomplete, plan_epochs, train_seeds
+from experiments.training import (
+    Controls,
+    RunIncomplete,
+    StepInputs,
+    plan_epochs,
+    train_seeds,
+)
 from vitacphys_jax import checkpoint, windows
 from vitacphys_jax.batch_spec import batch_spec
-from vitacphys_jax.config import model_preset, train_preset
+from vitacphys_jax.config import train_preset
 from vitacphys_jax.inference import load_predictor
 from vitacphys_jax.metrics import TABLE_COLUMNS, table_row
 from vitacphys_jax.predictor import ViTacPhys
@@ -59,8 +66,8 @@ from vitacphys_jax.train import NonFiniteLossError
 
 
 @pytest.fixture(scope="session")
-def dataset(tmp_path_factory):
-    return tiny_synthetic_dataset(tmp_path_factory)
+def dataset(tiny_dataset):
+    return tiny_dataset
 
 
 def common(dataset, out, *extra):
@@ -633,22 +640,27 @@ def test_steps_per_epoch_do_not_depend_on_scan_steps(windows, scan_steps, chunk_
 
 
 def _direct_training(dataset, tmp_path):
-    """`train_seeds` keyword arguments of a 2-seed tiny held-out run (as `common`: no recompile)."""
+    """`train_seeds` keyword arguments of the module's held-out run: its row's configs, plan and
+    step inputs (the dataset pooled once), as the runner builds them, so that its compiled steps
+    serve these tests too."""
     data = prepare_data(dataset, PhaseTimer(), flow_processes=0, progress=False, log=lambda m: None)
-    train = train_preset("tiny", num_seeds=2, windows_per_episode=2)
-    splits = [data.loaded.split("held_out_object", s) for s in (0, 1)]
+    options = parse_options(common(dataset, tmp_path / "unused"), heldout.SPEC)
+    seeds = [0, 1]
+    (row,) = plan_rows(options, heldout.rows(options), data.identity(), seeds, tmp_path, True)
+    splits = [data.loaded.split("held_out_object", s) for s in seeds]
+    model_cfg, windows_dataset = StepInputs(data.loaded.windows, len(seeds))(row.model, row.train)
     return {
-        "dataset": data.loaded.windows,
+        "dataset": windows_dataset,
         "host": data.host,
-        "seeds": [0, 1],
+        "seeds": seeds,
         "splits": splits,
-        "model_cfg": model_preset("tiny", text_dim=data.text_dim),
-        "train_cfg": train,
-        "plan": plan_epochs(data.host, [s.train for s in splits], train, 2),
+        "model_cfg": model_cfg,
+        "train_cfg": row.train,
+        "plan": plan_epochs(data.host, [s.train for s in splits], row.train, options.scan_steps),
         "checkpoint_dir": tmp_path / "ckpt",
         "fingerprint": "f",
         "val_cap": 0,
-        "eval_batch": 8,
+        "eval_batch": options.eval_batch_size,
     }
 
 

@@ -51,7 +51,9 @@ def setup():
     example = objective.sample_batch(
         data, np.array([0]), np.array([0]), None, cfg, tc, norm, train=False
     )
-    st = objective.create_state(jax.random.key(0), cfg, tc, example)
+    # Initialised in one compiled program: op by op, the initialisers' small programs cost
+    # several times its compile.
+    st = jax.jit(objective.create_state, static_argnums=(1, 2))(jax.random.key(0), cfg, tc, example)
     variables = {"params": st.params, "batch_stats": st.batch_stats, "normaliser": norm}
     return cfg, tc, data, variables
 

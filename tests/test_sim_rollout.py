@@ -1,9 +1,11 @@
 """Checks that the lab behaves like the world (batched MJX rollouts of the simulated person).
 
-One batch of 23 trials holds controlled series: mass, friction and stiffness varied on one object,
-a too-weak grip on a heavy slippery object, and catalogue objects for contact-onset statistics.
-(The program is this file's own: the generator test compiles its batches of 24, optimised, in a
-process of its own.)
+23 trials hold controlled series: mass, friction and stiffness varied on one object, a too-weak
+grip on a heavy slippery object, and catalogue objects for contact-onset statistics. They run in
+physics batches of 2, the batch of the transfer dataset's human trials in tests/test_robot_data.py:
+the two files share a worker (tests/conftest.py), so the rollout compiles once for both. (On 2
+cores a batch's run time grows with its trials, so 12 batches of 2 run about as long as one of
+23, and the compile and trace of a second program, about 20 s, are saved.)
 """
 
 import dataclasses
@@ -18,7 +20,8 @@ from vitacphys_jax.sim import catalogue, measurement, objects, rollout, tactile
 
 pytestmark = [pytest.mark.mjx, pytest.mark.slow]
 N_FRAMES = 54
-BATCH = 23
+N_TRIALS = 23
+BATCH = 2  # trials per physics batch (the transfer dataset's, see above)
 
 
 def _box(mass=0.3, friction=0.8, stiffness=40.0, crush=objects.NO_CRUSH):
@@ -66,18 +69,31 @@ def batch():
     protocols += ["vertical", "vertical"]
     keys += [jax.random.key(11), jax.random.key(12)]
     catalogue_specs = [s for s in catalogue.make_catalogue(0) if not s.ood_pair][::5][
-        : BATCH - len(specs)
+        : N_TRIALS - len(specs)
     ]
     for i, s in enumerate(catalogue_specs):
         specs.append(s)
         protocols.append("vertical" if i % 2 else "shaking")
         keys.append(jax.random.key(100 + i))
-    assert len(specs) == BATCH
+    assert len(specs) == N_TRIALS
     beliefs = list(specs)
     beliefs[len(MASSES) + len(FRICTIONS) + len(STIFFNESSES)] = _box(mass=1.0, friction=1.5)
     beliefs[len(MASSES) + len(FRICTIONS) + len(STIFFNESSES) + 1] = _box(mass=1.0, friction=1.5)
-    key_arr = jax.random.wrap_key_data(np.stack([np.asarray(jax.random.key_data(k)) for k in keys]))
-    rec = rollout.simulate("human", specs, protocols, key_arr, N_FRAMES, beliefs=beliefs)
+    key_data = np.stack([np.asarray(jax.random.key_data(k)) for k in keys])
+    parts = []
+    for i in range(0, N_TRIALS, BATCH):
+        # The last batch is padded with its last trial, as the dataset builders pad theirs.
+        take = [min(j, N_TRIALS - 1) for j in range(i, i + BATCH)]
+        part = rollout.simulate(
+            "human",
+            [specs[j] for j in take],
+            [protocols[j] for j in take],
+            jax.random.wrap_key_data(key_data[take]),
+            N_FRAMES,
+            beliefs=[beliefs[j] for j in take],
+        )
+        parts.append({k: v[: N_TRIALS - i] for k, v in part.items()})
+    rec = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     return specs, protocols, rec
 
 
@@ -88,8 +104,9 @@ def _steady_grip(rec, b):
 
 def test_no_nan_and_shapes(batch):
     _, _, rec = batch
-    assert rec["tactile"].shape == (BATCH, N_FRAMES, 180, 40) and rec["tactile"].dtype == np.uint8
-    assert rec["qpos"].shape[:2] == (BATCH, N_FRAMES)
+    assert rec["tactile"].shape == (N_TRIALS, N_FRAMES, 180, 40)
+    assert rec["tactile"].dtype == np.uint8
+    assert rec["qpos"].shape[:2] == (N_TRIALS, N_FRAMES)
     assert np.isfinite(rec["qpos"]).all() and np.isfinite(rec["pad_force"]).all()
 
 
@@ -163,7 +180,7 @@ def test_onset_fires_at_first_touch_and_precontact_frames_show_no_contact(batch)
     _, _, rec = batch
     onset = np.asarray(contact.detect_onset(rec["tactile"]))
     force = rec["pad_force"].max(axis=-1)
-    for b in range(BATCH):
+    for b in range(N_TRIALS):
         first = int(np.argmax(force[b] > 0))
         assert force[b].max() > 0.2
         assert 5 <= onset[b] <= N_FRAMES - 30, (b, onset[b])
@@ -177,7 +194,7 @@ def test_onset_fires_at_first_touch_and_precontact_frames_show_no_contact(batch)
 def test_calibrated_maps_recover_pad_forces_in_rollouts(batch):
     _, _, rec = batch
     tac = tactile.TactileConfig()
-    maps = rec["tactile"].reshape(BATCH, N_FRAMES, 3, 60, 40)
+    maps = rec["tactile"].reshape(N_TRIALS, N_FRAMES, 3, 60, 40)
     s = annotation.mean_active_reading(maps)
     f_cal = np.array(tac.calib_a) * s + np.array(tac.calib_b) * (s > 0)
     f_true = rec["pad_force"]
