@@ -131,7 +131,7 @@ def _at_least_two(text: str) -> int:
     return value
 
 
-def _override(text: str) -> tuple[str, str, Any]:
+def parse_override(text: str) -> tuple[str, str, Any]:
     key, sep, raw = text.partition("=")
     section, dot, field = key.partition(".")
     if not sep or not dot or section not in ("model", "train"):
@@ -255,7 +255,7 @@ def build_parser(script: ScriptSpec) -> argparse.ArgumentParser:
         "--set",
         dest="overrides",
         action="append",
-        type=_override,
+        type=parse_override,
         default=[],
         metavar="SECTION.FIELD=VALUE",
         help="override a ModelConfig (model.) or TrainConfig (train.) field",

@@ -40,6 +40,7 @@ from experiments import (
     one_shot,
     per_object,
     results_md,
+    sweep,
     table2,
     table5,
     tables,
@@ -835,14 +836,18 @@ def table5_run(table2_run, dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "table5"
     # One training (fine-tuned from table2's seed 0) keeps the test short; from-scratch rows are
     # the usual training path.
-    argv = common(
-        transfer, out, "--pretrained", str(table2_run["out"]), "--rows", "ft-tele-aug-h",
-        "--seeds", "1", "--set", "train.model_selection=val_loss",
-    )
+    settings = [
+        "--pretrained", str(table2_run["out"]), "--seeds", "1",
+        "--set", "train.model_selection=val_loss",
+    ]  # fmt: skip
+    argv = common(transfer, out, "--rows", "ft-tele-aug-h", *settings)
     with jax.numpy_rank_promotion("raise"):
         code, stdout, err = run(table5.main, argv)
     assert code == 0, err[-3000:]
-    return {"out": out, "stdout": stdout, "data": transfer}
+    # the run's options but its folder and rows, as experiments/sweep.py passes them on
+    others = common(transfer, out, *settings)
+    del others[others.index("--out") : others.index("--out") + 2]
+    return {"out": out, "stdout": stdout, "data": transfer, "options": others}
 
 
 def test_table5_tests_each_training_on_id_and_ood_episodes(table5_run):
@@ -874,6 +879,36 @@ def test_table5_tests_each_training_on_id_and_ood_episodes(table5_run):
     text = target.read_text()
     assert "| OOD, Fine-tuned, Tele+Aug+H — ours (1 seed)" in text
     assert "| OOD, fine-tuned, Tele+Aug+H — paper (Table V)" in text
+
+
+def test_sweep_scores_the_row_on_its_validation_episodes_at_the_selected_epoch(
+    table5_run, tmp_path
+):
+    # Two spellings of the tiny preset's learning rate are one setting: both values are copied
+    # from the module's Table V run (`--reuse`, nothing trains), through the script's own main.
+    assert train_preset("tiny").learning_rate == 0.001
+    out = tmp_path / "sweep"
+    argv = [
+        "table5", "--row", "ft-tele-aug-h", "--field", "train.learning_rate",
+        "--values", "0.001,1e-3", "--sweep-out", str(out),
+        "--", *table5_run["options"], "--reuse", str(table5_run["out"]),
+    ]  # fmt: skip
+    code, stdout, err = run(sweep.main, argv)
+    assert code == 0, err[-3000:]
+    assert err.count("reusing it (--reuse)") == 2 and "seeds x 2 epochs" not in err
+    assert (out / "train.learning_rate=0.001" / "ft-tele-aug-h" / "row_result.json").exists()
+    m = read(table5_run["out"] / "ft-tele-aug-h" / "metrics_seed0.json")
+    (entry,) = [h for h in m["history"] if h["epoch"] == m["selected_epoch"]]
+    want = {k: entry["val"][k] for k in ("loss", "mass_acc", "friction_acc", "stiffness_mape")}
+    result = read(out / "sweep.json")
+    assert [r["value"] for r in result["rows"]] == [0.001, 0.001]
+    for row in result["rows"]:
+        (seed,) = row["seeds"]
+        assert seed["seed"] == 0 and seed["epoch"] == m["selected_epoch"]
+        assert {k: seed[k] for k in want} == want
+    assert result["choice"] == {"value": 0.001, "val_loss": want["loss"]}
+    assert "train.learning_rate = 0.001" in (out / "table.md").read_text() in stdout
+    assert (out / "sweep.png").stat().st_size > 0
 
 
 def test_combine_runs_takes_table5_rows_with_their_ood_tests(table5_run, held, tmp_path):
