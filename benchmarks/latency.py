@@ -13,6 +13,9 @@ on the weights), each as the median and p99 of >= 200 ticks after a warm-up that
   (no_flow)" (with --no-flow-stream): the cached JAX stream of the same preset without its two
   flow streams (`ablation=no_flow`), which computes no flow: a tick without the host flow; and
   likewise the stream of each `--stream-ablations` model (no_visual_flow: the pads' flow only);
+  "jax-device-flow" (with --device-flow-stream): the cached JAX stream with its flow computed
+  inside the step by `vitacphys_jax.farneback` (`StreamConfig.flow_backend="device"`), no host
+  callback;
 - model: the predictor alone on one window (jit(make_predict) / an onnxruntime session);
 - flow: the host Farneback of one new pair (wrist image and three pads), the stream's host path;
 - policy: `policy.objective.predict` on one frame (jit) / its onnxruntime session.
@@ -24,7 +27,7 @@ default device; onnxruntime on the CPU). The results file is rewritten after eac
 
   python benchmarks/latency.py [--presets tiny,cpu] [--policy-presets tiny,cpu,paper]
       [--ticks 200] [--warmup 10] [--no-onnx] [--uncached-stream] [--no-flow-stream]
-      [--stream-ablations no_visual_flow]
+      [--stream-ablations no_visual_flow] [--device-flow-stream]
       [--out latency.json]
 """
 
@@ -77,15 +80,18 @@ def moving_episode(n: int, seed: int = 0):
     return rgb, tactile
 
 
-def stream_timing(predict_fn, variables, cfg, ticks: int, warmup: int, cache: bool = True):
+def stream_timing(
+    predict_fn, variables, cfg, ticks: int, warmup: int, cache: bool = True, flow="host"
+):
     """Median and p99 of the jitted stream step in contact on a moving episode. The state picks
     the path: make_predict's predict gets the feature cache, onnx_predict (or `cache=False`) the
-    frame and flow rings and the whole window per tick."""
+    frame and flow rings and the whole window per tick. flow: the stream's flow backend (host
+    OpenCV or the JAX Farneback in the step)."""
     from vitacphys_jax.deploy import predictor_stream as ps
 
     n = ticks + warmup + 2
     rgb, tactile = moving_episode(n)
-    config = ps.StreamConfig(stiffness_edges=EDGES)
+    config = ps.StreamConfig(stiffness_edges=EDGES, flow_backend=flow)
     text, mask = ps.no_text(cfg.text_dim)
     step = ps.make_step(predict_fn, config)
     state = ps.init(text, mask, config, predict_fn if cache else None)
@@ -109,6 +115,7 @@ def predictor_rows(
     ort_threads,
     uncached: bool = False,
     ablation: str = "none",
+    device_flow: bool = False,
 ) -> list[dict]:
     import jax
     import jax.numpy as jnp
@@ -127,16 +134,18 @@ def predictor_rows(
     predict = make_predict(cfg)
     what = "stream" if ablation == "none" else f"stream ({ablation})"
 
-    def stream_row(backend, predict_fn, cache=True):
-        row = stream_timing(predict_fn, variables, cfg, ticks, warmup, cache)
+    def stream_row(backend, predict_fn, cache=True, flow="host"):
+        row = stream_timing(predict_fn, variables, cfg, ticks, warmup, cache, flow)
         return {"what": what, "preset": preset, "backend": backend, **row}
 
+    device_rows = [stream_row("jax-device-flow", predict, flow="device")] * device_flow
     if ablation != "none":  # another model's stream only (no_flow: the tick without the flow)
-        return [stream_row("jax", predict)]
+        return [stream_row("jax", predict), *(device_rows if ablation != "no_flow" else [])]
     jitted = jax.jit(predict)
     rows = [{"what": "model", "preset": preset, "backend": "jax",
              **timed(lambda: jitted(variables, inputs), ticks, warmup)}]
     rows.append(stream_row("jax", predict))
+    rows += device_rows
     if uncached:
         rows.append(stream_row("jax-uncached", predict, cache=False))
     if onnx:
@@ -231,6 +240,12 @@ def main(argv=None) -> int:
         help="comma-separated ablations whose cached JAX stream is timed too (e.g. "
         "no_visual_flow: the tick with the pads' flow only)",
     )
+    parser.add_argument(
+        "--device-flow-stream",
+        action="store_true",
+        help="also time each cached JAX stream with its flow computed in the step "
+        "(StreamConfig.flow_backend='device', vitacphys_jax.farneback) instead of on the host",
+    )
     parser.add_argument("--ort-threads", type=int, default=None)
     # --json: the other benchmarks' spelling of the results file
     parser.add_argument("--out", "--json", default="latency.json")
@@ -254,11 +269,15 @@ def main(argv=None) -> int:
     rows = record["rows"]
     for preset in filter(None, args.presets.split(",")):
         rows += predictor_rows(
-            preset, args.ticks, args.warmup, onnx, args.ort_threads, args.uncached_stream
-        )
+            preset, args.ticks, args.warmup, onnx, args.ort_threads, args.uncached_stream,
+            device_flow=args.device_flow_stream,
+        )  # fmt: skip
         ablations = ["no_flow"] * args.no_flow_stream + args.stream_ablations.split(",")
         for ablation in filter(None, ablations):
-            rows += predictor_rows(preset, args.ticks, args.warmup, False, None, ablation=ablation)
+            rows += predictor_rows(
+                preset, args.ticks, args.warmup, False, None, ablation=ablation,
+                device_flow=args.device_flow_stream,
+            )  # fmt: skip
         write_record(args.out, record)  # a run cut short keeps the presets it finished
         print(f"predictor {preset} done", flush=True)
     for preset in filter(None, args.policy_presets.split(",")):

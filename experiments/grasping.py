@@ -2,7 +2,7 @@
 
     python experiments/grasping.py [--data ROBOT_DIR] [--preset cpu|paper|tiny] [--out DIR]
         [--methods phys,act,vitacformer] [--seeds 0] [--trials-per-object N] [--resume]
-        [--predictor RUN_DIR --ontology DATA_DIR [--encoder DIR]]
+        [--predictor RUN_DIR --ontology DATA_DIR [--encoder DIR] [--flow-backend device]]
 
 ROBOT_DIR is a robot teleoperation dataset (`python -m data_pipeline.generate --preset robot*`);
 without --data the `robot-default` preset (52 objects x 2 demonstrations) is generated once into
@@ -82,6 +82,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="the predictor's sentence-transformers folder (default: the bundled one)",
     )
     p.add_argument(
+        "--flow-backend",
+        choices=("host", "device"),
+        default="host",
+        help="with --predictor: the stream's flow on the host (OpenCV, default) or in the "
+        "compiled loop (vitacphys_jax.farneback)",
+    )
+    p.add_argument(
         "--reversed-control",
         action="store_true",
         help="also evaluate ours told reversed properties (does the policy read its token?)",
@@ -114,6 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         ontology=args.ontology,
         encoder=args.encoder,
         reversed_control=args.reversed_control,
+        flow_backend=args.flow_backend,
     )
     t0 = time.time()
     try:

@@ -63,6 +63,9 @@ class Options:
     # Also evaluate ours told the reversed properties (mass 2-m, bin 9-b, friction 2-f) on the
     # same scenes: a control of whether the policy's grip follows its property token at all.
     reversed_control: bool = False
+    # Where the predictor-in-the-loop's flow runs: "host" (OpenCV, the training data's flow) or
+    # "device" (vitacphys_jax.farneback inside the compiled loop; equal to float32 rounding).
+    flow_backend: str = "host"
 
 
 def _log(options: Options, text: str) -> None:
@@ -309,7 +312,7 @@ def load_loop_predictor(options, episodes, object_ids, log) -> dict:
 
     predict, variables, model_cfg, info = load_predictor(options.predictor)
     check_predictor_ontology(options.predictor, episodes.ontology, options.ontology)
-    stream = ps.StreamConfig.from_ontology(episodes.ontology)
+    stream = ps.StreamConfig.from_ontology(episodes.ontology, flow_backend=options.flow_backend)
     text, text_record = predictor_text(
         options.predictor, model_cfg, episodes, object_ids, options.encoder
     )
@@ -320,6 +323,7 @@ def load_loop_predictor(options, episodes, object_ids, log) -> dict:
         "seed": info["seed"],
         "epoch": info["epoch"],
         "text": text_record,
+        "flow_backend": options.flow_backend,
     }
     return {
         "perceive": closed_loop.PredictorPerception(predict, stream),

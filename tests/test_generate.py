@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+from farneback_parity import in_a_production_process
 from scipy import stats
 
 from data_pipeline import generate, learnability
@@ -76,6 +77,21 @@ def test_dataset_validates(tiny):
     out, _ = tiny
     problems = validate_dataset(out)
     assert problems == [], "\n".join(map(str, problems))
+
+
+def test_device_flow_equals_the_flow_caches_on_the_labs_frames(tiny):
+    # every pair the windows read in 6 episodes of rendered wrist frames and simulated pads
+    out, _ = tiny
+    report = in_a_production_process(f"t.lab_parity({str(out)!r}, 6)")
+    assert report["pairs"] >= 6 * 14
+    # measured (174 pairs): wrist mean 8e-5 px, p99 8e-6 px, 0.08 % of pixels over 0.01 px (the
+    # largest, 1.3 px, where OpenCV's own field is 4.8 px on a nearly flat patch: ill-conditioned
+    # pixels amplify float32 rounding); pads mean 8e-7 px, at most one float16 step
+    for kind in ("rgb", "tactile"):
+        r = report[kind]
+        assert r["largest_flow"] > 0.3, (kind, report)
+        assert r["mean"] < 1e-3 and r["p99"] < 1e-3 and r["share_over_0.01"] < 0.01, (kind, r)
+    assert report["tactile"]["max"] < 0.05, report
 
 
 def test_episodes_layout_and_precontact_frames(tiny):

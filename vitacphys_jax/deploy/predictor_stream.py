@@ -50,10 +50,12 @@ a timestamp in float32 seconds):
    function and parameters as the training data's flow cache), called through
    `jax.pure_callback` with `vmap_method="broadcast_all"`: under vmap the host gets the whole
    batch of trials in one call and computes only the rows that need a pair this frame.
-   Why not a JAX Farneback: the model was trained on OpenCV's flow, and a reimplementation
-   (polynomial expansion, pyramid, iterative Gaussian-weighted solve) would have to match it to
-   the float16 bit to keep the inputs in distribution; one pair costs a few milliseconds on one
-   CPU core (BENCHMARKS.md, "Deployment latency"), well inside a 33 ms tick.
+   That is the default (`StreamConfig.flow_backend="host"`): bit for bit the training data's
+   flow, and one pair costs a few milliseconds on one CPU core (BENCHMARKS.md, "Deployment
+   latency"), well inside a 33 ms tick. On an accelerator the callback is the tick's bottleneck
+   (the frames go to the host and back), so `flow_backend="device"` computes the same
+   algorithm in JAX inside the compiled step (`vitacphys_jax.farneback`, equal to OpenCV's to
+   float32 rounding: tests/test_farneback.py).
 4. prediction from contact on (skipped, under jit without vmap, before contact; under vmap it
    runs and is masked): feature cache, `predict.encode_step` on the new frame and pair, then
    `predict.from_features` on the window's gathered features (`window_features`); whole window,
@@ -105,7 +107,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from vitacphys_jax import contact
+from vitacphys_jax import contact, farneback
 from vitacphys_jax.flow import DEFAULT_FLOW, FlowConfig, rgb_pair_flow, tactile_pair_flow, to_gray
 from vitacphys_jax.ontology import N_CLASSES, N_STIFFNESS_BINS, classify
 from vitacphys_jax.policy import property_token
@@ -162,7 +164,10 @@ class StreamConfig:
     """stiffness_edges: the 9 interior stiffness bin edges in N/mm (the dataset's
     `Ontology.stiffness_edges`). contact: the onset detector. flow: the Farneback parameters
     (the training data's, `vitacphys_jax.flow.DEFAULT_FLOW`). vote_frames: how many frames from
-    contact on vote (None: every frame while the stream runs).
+    contact on vote (None: every frame while the stream runs). flow_backend: "host" (OpenCV
+    through a host callback, bit for bit the training data's flow) or "device"
+    (`vitacphys_jax.farneback`, the same algorithm in JAX inside the compiled step; equal to
+    OpenCV's to float32 rounding, so a float16 field differs in its last bit in rare pixels).
 
     Why a vote horizon: the predictor is trained on windows that end within the 30 frames after
     contact (each episode keeps 30 post-contact frames), so a window ending later - the lift and
@@ -175,8 +180,14 @@ class StreamConfig:
     contact: contact.ContactConfig = dataclasses.field(default_factory=contact.ContactConfig)
     flow: FlowConfig = DEFAULT_FLOW
     vote_frames: int | None = QUEUE_LEN
+    flow_backend: str = "host"
 
     def __post_init__(self):
+        if self.flow_backend not in FLOW_BACKENDS:
+            raise ValueError(
+                f"StreamConfig: flow_backend must be one of {FLOW_BACKENDS}, got "
+                f"{self.flow_backend!r}"
+            )
         if self.vote_frames is not None and (
             not isinstance(self.vote_frames, int) or self.vote_frames < 1
         ):
@@ -393,6 +404,7 @@ def _check_cacheable(predict: FeaturePredict) -> None:
 
 FLOW_KINDS = ("rgb", "tactile")
 MOTION_STREAM_OF = {"rgb": "visual_motion", "tactile": "tactile_motion"}  # the stream each feeds
+FLOW_BACKENDS = ("host", "device")
 
 
 def _host_pair_flow(
@@ -448,8 +460,10 @@ def pair_flow(
     *,
     host=None,
     kinds: tuple[str, ...] = FLOW_KINDS,
+    backend: str = "host",
 ):
-    """Farneback flow of one frame pair per trial, on the host (jittable, vmappable).
+    """Farneback flow of one frame pair per trial, on the host or the device (jittable,
+    vmappable).
 
     prev_rgb, next_rgb `(..., 90, 160, 3)` uint8; prev_tactile, next_tactile `(..., 180, 40)`
     uint8; needed `(...)` bool (rows without a pair this frame get zeros, uncomputed).
@@ -457,7 +471,8 @@ def pair_flow(
     `data_pipeline.flow_cache.compute_episode_flow`'s for the same frames. host: the NumPy
     function called with the batch (default `_host_pair_flow`; tests wrap it to count calls).
     kinds: the flows computed, of FLOW_KINDS ("rgb", "tactile"); the other comes back zero (a
-    model without a visual motion stream needs no wrist-image Farneback).
+    model without a visual motion stream needs no wrist-image Farneback). backend: "host"
+    (OpenCV, see the module docstring) or "device" (`vitacphys_jax.farneback`; `host` unused).
     """
     lead = jnp.shape(needed)
     shapes = (
@@ -467,6 +482,12 @@ def pair_flow(
     unknown = set(kinds) - set(FLOW_KINDS)
     if unknown:
         raise ValueError(f"pair_flow: kinds {sorted(unknown)} not in {FLOW_KINDS}")
+    if backend not in FLOW_BACKENDS:
+        raise ValueError(f"pair_flow: backend {backend!r} not in {FLOW_BACKENDS}")
+    if backend == "device":
+        return _device_pair_flow(
+            prev_rgb, next_rgb, prev_tactile, next_tactile, needed, config, tuple(kinds)
+        )
     return jax.pure_callback(
         functools.partial(host or _host_pair_flow, config=config, kinds=tuple(kinds)),
         shapes,
@@ -477,6 +498,26 @@ def pair_flow(
         needed,
         vmap_method="broadcast_all",
     )
+
+
+def _device_pair_flow(prev_rgb, next_rgb, prev_tactile, next_tactile, needed, config, kinds):
+    """`pair_flow` on the device: per trial a `lax.cond` on `needed` (a select under vmap,
+    where every trial of the batch computes its pair)."""
+    zero_rgb = jnp.zeros(RGB_FLOW_SHAPE, jnp.float16)
+    zero_tactile = jnp.zeros(TACTILE_FLOW_SHAPE, jnp.float16)
+
+    def one(a, b, x, y, n):
+        def compute():
+            rf = farneback.rgb_pair_flow(a, b, config) if "rgb" in kinds else zero_rgb
+            tf = farneback.tactile_pair_flow(x, y, config) if "tactile" in kinds else zero_tactile
+            return rf, tf
+
+        return jax.lax.cond(n, compute, lambda: (zero_rgb, zero_tactile))
+
+    fn = one
+    for _ in jnp.shape(needed):
+        fn = jax.vmap(fn)
+    return fn(prev_rgb, next_rgb, prev_tactile, next_tactile, jnp.asarray(needed, bool))
 
 
 # --------------------------------------------------------------------------- pure steps
@@ -519,6 +560,7 @@ def _take_frame(
             stride_pair | first_pair,
             config.flow,
             kinds=tuple(flows),
+            backend=config.flow_backend,
         )
     state = state.replace(
         onset=onset,
