@@ -112,3 +112,22 @@ def test_stream_with_device_flow_builds_the_windows_of_the_host_flow():
         host, device = (windows[b][key].astype(np.float32) for b in ("host", "device"))
         assert np.abs(host).max() > 0.3, key
         np.testing.assert_allclose(device, host, rtol=2e-3, atol=1e-4, err_msg=key)
+
+
+@pytest.mark.parametrize(
+    "ksize, sigma",
+    [(1, 0.0), (3, 0.0), (5, 0.0), (7, 0.0), (9, 0.0), (11, 0.0), (3, 0.5), (7, 1.5), (19, 3.5)],
+)
+def test_gaussian_taps_are_opencvs(ksize, sigma):
+    want = cv2.getGaussianKernel(ksize, sigma, cv2.CV_32F)[:, 0]
+    np.testing.assert_allclose(fb.gaussian_kernel(ksize, sigma), want, rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize(
+    "src, dst",
+    [((90, 160), (45, 80)), ((45, 80), (90, 160)), ((11, 20), (22, 40)), ((60, 40), (23, 17))],
+)
+def test_bilinear_resize_is_opencvs(src, dst):
+    x = np.random.default_rng(0).random((*src, 2)).astype(np.float32)
+    want = cv2.resize(x, dst[::-1], interpolation=cv2.INTER_LINEAR)
+    np.testing.assert_allclose(np.asarray(fb.resize_linear(x, *dst)), want, rtol=1e-5, atol=1e-6)

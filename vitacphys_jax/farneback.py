@@ -35,12 +35,14 @@ from vitacphys_jax.flow import DEFAULT_FLOW, PAD_H, FarnebackParams, FlowConfig
 MIN_LEVEL_SIZE = 32  # OpenCV: no pyramid level with a side under 32 pixels
 # OpenCV's weights of the five outer rows and columns in the displacement equations.
 BORDER_WEIGHTS = (0.14, 0.14, 0.4472, 0.4472, 0.4472)
-# getGaussianKernel's fixed kernels for sigma <= 0 (sizes 1, 3, 5, 7).
+# getGaussianKernel's fixed kernels for sigma <= 0 (OpenCV 5 tabulates sizes up to 9; larger
+# sizes take sigma from the size).
 _SMALL_GAUSSIANS = {
     1: (1.0,),
     3: (0.25, 0.5, 0.25),
     5: (0.0625, 0.25, 0.375, 0.25, 0.0625),
     7: (0.03125, 0.109375, 0.21875, 0.28125, 0.21875, 0.109375, 0.03125),
+    9: tuple(n / 256 for n in (4, 13, 30, 51, 60, 51, 30, 13, 4)),
 }
 
 
