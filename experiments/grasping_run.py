@@ -37,6 +37,9 @@ DEFAULT_EPOCHS = {"tiny": 2, "cpu": 10, "paper": 10}
 ROBOT_DEFAULT = "robot-default-v1"
 VAL_FRACTION = 0.2
 EVAL_SEED = 1000  # trial keys: fold_in(fold_in(key(EVAL_SEED), object index), trial)
+# Validation scenes (choosing a setting in closed loop, policy_sweep.py): the same objects placed
+# and approached by other keys than the reported trials'.
+VAL_SCENES_SEED = 2000
 GPU_BATCH = 256
 
 
@@ -66,6 +69,9 @@ class Options:
     # Where the predictor-in-the-loop's flow runs: "host" (OpenCV, the training data's flow) or
     # "device" (vitacphys_jax.farneback inside the compiled loop; equal to float32 rounding).
     flow_backend: str = "host"
+    # The trials' base key (EVAL_SEED: the reported trials; VAL_SCENES_SEED: validation scenes,
+    # written to trials_CONDITION_scenesSEED.json beside them).
+    eval_seed: int = EVAL_SEED
 
 
 def _log(options: Options, text: str) -> None:
@@ -189,12 +195,12 @@ def train_method(
     return {"config": cfg, "train_config": tc, "variables": variables, "record": record}
 
 
-def trial_plan(object_ids, trials_per_object: int):
+def trial_plan(object_ids, trials_per_object: int, eval_seed: int = EVAL_SEED):
     """(object index, trial) pairs in evaluation order and their keys (same for every method)."""
     import jax
 
     plan = [(o, j) for o in range(len(object_ids)) for j in range(trials_per_object)]
-    base = jax.random.key(EVAL_SEED)
+    base = jax.random.key(eval_seed)
     keys = [jax.random.fold_in(jax.random.fold_in(base, o), j) for o, j in plan]
     return plan, keys
 
@@ -345,7 +351,8 @@ def evaluate(
     from vitacphys_jax.policy import closed_loop, controller
     from vitacphys_jax.sim import presets
 
-    path = options.out / method / f"trials_{condition}.json"
+    scenes = "" if options.eval_seed == EVAL_SEED else f"_scenes{options.eval_seed}"
+    path = options.out / method / f"trials_{condition}{scenes}.json"
     trials = read_json(path) if options.resume and path.exists() else {"batches": []}
     if (
         perception is not None
@@ -366,7 +373,7 @@ def evaluate(
     ccfg = controller.ControllerConfig(trained["config"])
     act = controller.PolicyAct(ccfg)
     loop = closed_loop.LoopConfig(hold_s=hold_s)
-    plan, keys = trial_plan(object_ids, options.trials_per_object)
+    plan, keys = trial_plan(object_ids, options.trials_per_object, options.eval_seed)
     on_cpu = jax.default_backend() == "cpu"
     batch = options.batch or (presets.CPU_BATCH_LIMIT // 2 if on_cpu else GPU_BATCH)
     batch = min(batch, presets.CPU_BATCH_LIMIT) if on_cpu else batch

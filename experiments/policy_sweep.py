@@ -59,8 +59,15 @@ def executions(modes: list[str]):
     return {m: ensemble.ExecutionConfig(m) for m in modes}
 
 
-def sweep(options: Options, field: str, values: list, modes: list[str], data, val, data_fp, log):
-    """{"rows": [{"value", "scores" {mode: [per seed]}, "mean" {mode}, "train_s"}], "choice"}."""
+def sweep(
+    options: Options, field: str, values: list, modes: list[str], data, val, data_fp, log,
+    closed_loop=None,
+):  # fmt: skip
+    """{"rows": [{"value", "scores" {mode: [per seed]}, "mean" {mode}, "train_s"}], "choice"}.
+
+    closed_loop: None, or `(trained, folder) -> rates` (`closed_loop_rates`): each value's
+    closed-loop outcomes on validation scenes, kept as the row's "closed_loop", and the value
+    with the highest clean-success rate as "closed_loop_choice"."""
     from vitacphys_jax.policy import offline_eval
 
     rows = []
@@ -87,28 +94,90 @@ def sweep(options: Options, field: str, values: list, modes: list[str], data, va
             }
         )
         log(f"  validation executed-action L1: {rows[-1]['mean']}")
-    best = min(
-        ((r["mean"][m], r["value"], m) for r in rows for m in modes), key=lambda x: x[0]
-    )
-    return {"rows": rows, "choice": {"value": best[1], "mode": best[2], "score": best[0]}}
+        if closed_loop is not None:
+            rows[-1]["closed_loop"] = closed_loop(trained, options.out / f"{field}-{value}")
+            log(f"  validation scenes, closed loop: {rows[-1]['closed_loop']}")
+    best = min(((r["mean"][m], r["value"], m) for r in rows for m in modes), key=lambda x: x[0])
+    result = {"rows": rows, "choice": {"value": best[1], "mode": best[2], "score": best[0]}}
+    if closed_loop is not None:
+        # ties: the lower offline score
+        top = max(rows, key=lambda r: (r["closed_loop"]["clean"], -min(r["mean"].values())))
+        result["closed_loop_choice"] = {"value": top["value"], **top["closed_loop"]}
+    return result
+
+
+def closed_loop_rates(options: Options, episodes, trials_per_object: int, log):
+    """`(trained, folder) -> {"n", "clean", "clean_low", "clean_high", "over_force",
+    "failure"}`: ours told the true properties grasps every ID object `trials_per_object` times
+    on validation scenes (`grasping_run.VAL_SCENES_SEED`: other placements and approaches than
+    the reported trials'; the OOD objects, test objects only, are left out), every seed pooled;
+    the clean-success rate with its Wilson 95 % interval. The trials are kept in
+    FOLDER/trials_gt_scenesSEED.json (resumable)."""
+    from experiments import grasping_run
+    from vitacphys_jax.policy import grasp_metrics
+
+    specs = grasping_run.object_specs(episodes)
+    hold_s = grasping_run.hold_from_length(int(episodes.length.max()))
+    ids = [o for o in episodes.objects.object_id if not episodes.objects.is_ood(o)]
+
+    def rates(trained, folder):
+        opts = dataclasses.replace(
+            options, out=folder.parent, eval_seed=grasping_run.VAL_SCENES_SEED,
+            trials_per_object=trials_per_object,
+        )  # fmt: skip
+        # evaluate writes to OUT/METHOD/: the value's folder stands in for the method's
+        raw = grasping_run.evaluate(
+            opts, folder.name, "gt", trained, episodes, specs, ids, hold_s, log
+        )
+        outcome = grasping_run.flatten_trials(raw)["outcome"]
+        r = grasp_metrics.outcome_rates(outcome)["all"]
+        return {
+            "n": r.n,
+            "clean": r.clean.rate,
+            "clean_low": r.clean.low,
+            "clean_high": r.clean.high,
+            "over_force": r.over_force.rate,
+            "failure": r.failure.rate,
+        }
+
+    return rates
 
 
 def table_markdown(field: str, result: dict, modes: list[str]) -> str:
-    head = f"| {field} | " + " | ".join(f"{m} (val L1)" for m in modes) + " | train s |"
-    lines = [head, "|---:|" + "---:|" * (len(modes) + 1)]
+    closed = "closed_loop_choice" in result
+    head = f"| {field} | " + " | ".join(f"{m} (val L1)" for m in modes)
+    head += " | clean success, validation scenes (95 % CI) |" if closed else " |"
+    lines = [head + " train s |", "|---:|" + "---:|" * (len(modes) + 1 + closed)]
     for r in result["rows"]:
         cells = []
         for m in modes:
             s = r["scores"][m]
             spread = f" ± {np.std(s, ddof=1):.4f}" if len(s) > 1 else ""
             cells.append(f"{r['mean'][m]:.4f}{spread}")
+        if closed:
+            c = r["closed_loop"]
+            cells.append(
+                f"{c['clean']:.3f} [{c['clean_low']:.3f}, {c['clean_high']:.3f}] of {c['n']}"
+            )
         lines.append(f"| {r['value']} | " + " | ".join(cells) + f" | {r['train_s']:.0f} |")
     c = result["choice"]
-    choice = (
-        f"Choice (lowest validation executed-action L1): {field} = {c['value']}, "
-        f"execution {c['mode']} ({c['score']:.4f})."
-    )
-    lines += ["", choice]
+    lines += [
+        "",
+        (
+            f"Choice (lowest validation executed-action L1): {field} = {c['value']}, "
+            f"execution {c['mode']} ({c['score']:.4f})."
+        ),
+    ]
+    if closed:
+        c = result["closed_loop_choice"]
+        lines += [
+            "",
+            (
+                f"Closed loop on validation scenes (highest clean success): {field} = "
+                f"{c['value']} ({c['clean']:.3f}, 95 % CI [{c['clean_low']:.3f}, "
+                f"{c['clean_high']:.3f}])."
+            ),
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -125,11 +194,25 @@ def plot(field: str, result: dict, modes: list[str], path: Path) -> None:
     ax.set_xlabel(field)
     ax.set_ylabel("validation executed-action L1 (normalised)")
     ax.set_title(f"ours: {field} on validation demonstrations")
-    ax.legend()
+    ax.legend(loc="upper left")
+    if "closed_loop_choice" in result:
+        rates = [r["closed_loop"] for r in result["rows"]]
+        twin = ax.twinx()
+        twin.errorbar(
+            x, [c["clean"] for c in rates],
+            yerr=[[c["clean"] - c["clean_low"] for c in rates],
+                  [c["clean_high"] - c["clean"] for c in rates]],
+            color="black", marker="s", capsize=3, label="clean success (validation scenes)",
+        )  # fmt: skip
+        twin.set_ylabel("clean success, validation scenes")
+        twin.set_ylim(0, 1)
+        twin.legend(loc="upper right")
     save_figure(fig, path)
 
 
-def run(options: Options, field: str, values: list, modes: list[str]) -> dict:
+def run(
+    options: Options, field: str, values: list, modes: list[str], closed_loop_trials: int = 0
+) -> dict:
     from data_pipeline import policy_data
     from experiments.default_data import enable_compilation_cache
 
@@ -142,7 +225,12 @@ def run(options: Options, field: str, values: list, modes: list[str]) -> dict:
     data = policy_data.load_policy_data(options.data, episodes, train_idx)
     val = policy_data.load_policy_data(options.data, episodes, val_idx)
     t0 = time.time()
-    result = sweep(options, field, values, modes, data, val, data_fp, log)
+    closed_loop = (
+        closed_loop_rates(options, episodes, closed_loop_trials, log)
+        if closed_loop_trials
+        else None
+    )
+    result = sweep(options, field, values, modes, data, val, data_fp, log, closed_loop)
     result.update(
         {
             "script": "policy_sweep",
@@ -154,6 +242,7 @@ def run(options: Options, field: str, values: list, modes: list[str]) -> dict:
             "data": {"dir_name": Path(options.data).name, "manifest_sha256": data_fp},
             "n_train": len(train_idx),
             "n_val": len(val_idx),
+            "closed_loop_trials_per_object": closed_loop_trials,
             "device": device_info(),
             "finished": utc_now(),
             "wall_s": time.time() - t0,
@@ -180,6 +269,14 @@ def main(argv: list[str] | None = None) -> int:
         metavar="DATA_DIR",
         help="class the objects' labels with DATA_DIR/ontology.json, as grasping.py --ontology",
     )
+    p.add_argument(
+        "--closed-loop-trials",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also grasp every ID object N times in closed loop on validation scenes (other "
+        "placements and approaches than the reported trials') and report the clean-success rate",
+    )
     p.add_argument("--out", type=Path)
     p.add_argument("--resume", action="store_true", help="keep finished values, continue")
     p.add_argument("--no-progress", action="store_true")
@@ -200,7 +297,9 @@ def main(argv: list[str] | None = None) -> int:
             steps=args.steps, max_objects=None, hold_s=None, batch=None, resume=args.resume,
             progress=not args.no_progress, ontology=args.ontology,
         )  # fmt: skip
-        result = run(options, args.field, values, modes)
+        if args.closed_loop_trials < 0:
+            raise ValueError(f"--closed-loop-trials {args.closed_loop_trials}: expected N >= 0")
+        result = run(options, args.field, values, modes, args.closed_loop_trials)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -65,7 +65,13 @@ def test_chunks_are_the_networks_at_every_valid_frame(setup):
     for e in range(N):
         for t in range(LENGTH[e]):
             b = objective.sample_batch(
-                data, np.array([e]), np.array([t]), None, cfg, tc, variables["normaliser"],
+                data,
+                np.array([e]),
+                np.array([t]),
+                None,
+                cfg,
+                tc,
+                variables["normaliser"],
                 train=False,
             )
             want = objective.predict(variables["params"], variables["batch_stats"], b, cfg)[0]
@@ -89,8 +95,9 @@ def test_executed_l1_equals_a_numpy_replay(setup, execution):
     for e in range(N):
         n = LENGTH[e]
         got = np.asarray(offline_eval.executed_actions(jnp.asarray(chunks[e, :n]), execution))
-        want = numpy_executed(chunks[e, :n], execution.mode, execution.coeff,
-                              execution.n_action_steps)
+        want = numpy_executed(
+            chunks[e, :n], execution.mode, execution.coeff, execution.n_action_steps
+        )
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
         errors.append(np.abs(want - target[e, :n]))
     want_l1 = np.concatenate(errors).mean()
@@ -109,7 +116,19 @@ def test_a_sweep_trains_each_value_and_chooses_the_lowest_validation_score(setup
         resume=False, progress=False,
     )  # fmt: skip
     modes = ["ensemble", "open_loop"]
-    result = policy_sweep.sweep(options, "chunk", ["2", "4"], modes, data, data, "fp", print)
+    folders = []
+
+    def closed_loop(trained, folder):  # a stand-in for the validation scenes' outcomes
+        folders.append(folder.name)
+        clean = 0.25 * trained["config"].chunk
+        low, high = clean - 0.1, clean + 0.1
+        return {"n": 8, "clean": clean, "clean_low": low, "clean_high": high}
+
+    result = policy_sweep.sweep(
+        options, "chunk", ["2", "4"], modes, data, data, "fp", print, closed_loop
+    )
+    assert folders == ["chunk-2", "chunk-4"]  # each value's own trained policy, in its folder
+    assert result["closed_loop_choice"]["value"] == 4 and result["rows"][1]["closed_loop"]["n"] == 8
     assert [r["value"] for r in result["rows"]] == [2, 4]
     for r in result["rows"]:
         assert set(r["scores"]) == set(modes) and all(len(s) == 2 for s in r["scores"].values())
@@ -117,7 +136,9 @@ def test_a_sweep_trains_each_value_and_chooses_the_lowest_validation_score(setup
         assert record["policy_config"]["chunk"] == r["value"]  # each value is what trained
     best = min((r["mean"][m], r["value"], m) for r in result["rows"] for m in modes)
     assert (result["choice"]["value"], result["choice"]["mode"]) == best[1:]
-    assert "| 2 |" in policy_sweep.table_markdown("chunk", result, modes)
+    table = policy_sweep.table_markdown("chunk", result, modes)
+    assert "| 2 |" in table and "0.500 [0.400, 0.600] of 8" in table
+    assert "Closed loop on validation scenes (highest clean success): chunk = 4" in table
     policy_sweep.plot("chunk", result, modes, tmp_path / "sweep.png")
     assert (tmp_path / "sweep.png").stat().st_size > 0
     with pytest.raises(ValueError, match="not a field"):
@@ -128,3 +149,18 @@ def test_a_sweep_trains_each_value_and_chooses_the_lowest_validation_score(setup
     assert policy_sweep.field_overrides("sigma_all", "0.5")[1] == dict.fromkeys(
         policy_sweep.SIGMA_FIELDS, 0.5
     )
+
+
+def test_validation_scenes_are_other_trials_than_the_reported_ones():
+    import jax
+
+    from experiments import grasping_run
+
+    ids = ["a", "b", "c"]
+    plan, test_keys = grasping_run.trial_plan(ids, 2)
+    plan_v, val_keys = grasping_run.trial_plan(ids, 2, grasping_run.VAL_SCENES_SEED)
+    assert plan_v == plan
+    data = lambda keys: {tuple(jax.random.key_data(k).tolist()) for k in keys}
+    assert not data(test_keys) & data(val_keys) and len(data(val_keys)) == len(plan)
+    again = grasping_run.trial_plan(ids, 2, grasping_run.VAL_SCENES_SEED)[1]
+    assert data(again) == data(val_keys)
