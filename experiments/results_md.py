@@ -238,8 +238,10 @@ def _run_section(run_dir: Path, results: dict, config: dict) -> list[str]:
     if results.get("combined_from"):  # rows trained as separate runs (experiments.combine_runs)
         return lines + [
             "",
-            (f"- Combined by `{_portable(results['command'])}`; preset `{results['preset']}`; "
-            f"seeds {config['seeds']}; epochs {', '.join(map(str, epochs))}; each row's run:"),
+            (
+                f"- Combined by `{_portable(results['command'])}`; preset `{results['preset']}`; "
+                f"seeds {config['seeds']}; epochs {', '.join(map(str, epochs))}; each row's run:"
+            ),
             *("  " + _portable_json(line) for line in tables.source_lines(results)),
             dataset,
             "",
@@ -247,8 +249,10 @@ def _run_section(run_dir: Path, results: dict, config: dict) -> list[str]:
     if results.get("merged_from"):  # seeds trained as separate runs (experiments.merge_seeds)
         return lines + [
             "",
-            (f"- Merged by `{_portable(results['command'])}`; preset `{results['preset']}`; "
-            f"seeds {config['seeds']}; epochs {', '.join(map(str, epochs))}; each seed's run:"),
+            (
+                f"- Merged by `{_portable(results['command'])}`; preset `{results['preset']}`; "
+                f"seeds {config['seeds']}; epochs {', '.join(map(str, epochs))}; each seed's run:"
+            ),
             *(
                 f"  - seeds {m['seeds']}: `{_portable(m['command'])}` ({m['device']}, "
                 f"{m['wall_time_s']:.0f} s, finished {m['finished']})"
@@ -463,8 +467,7 @@ def superseded(runs: list[tuple[Path, dict]]) -> set[Path]:
         for d, res in runs
         if d not in kept
         and any(
-            _kind(other) == _kind(res) and other["finished"] > res["finished"]
-            for _, other in runs
+            _kind(other) == _kind(res) and other["finished"] > res["finished"] for _, other in runs
         )
     }
 
@@ -580,7 +583,7 @@ def render_notes(notes: str, runs: list[tuple[Path, dict]]) -> str:
     text = _PLACEHOLDER.sub(value, notes)
     for stray in ("{{", "}}"):
         if stray in text:
-            raise ValueError(f"notes: unmatched {stray!r} near {text[text.index(stray):][:60]!r}")
+            raise ValueError(f"notes: unmatched {stray!r} near {text[text.index(stray) :][:60]!r}")
     return text
 
 
@@ -635,11 +638,52 @@ def grasping_section(run_dir: Path) -> list[str]:
     ]
 
 
+def policy_sweep_command(record: dict) -> str:
+    """The policy_sweep command that reproduces a sweep, from its sweep.json."""
+    parts = [
+        "python experiments/policy_sweep.py",
+        f"--data {record['data']['dir_name']}",
+        f"--field {record['field']}",
+        "--values " + ",".join(str(r["value"]) for r in record["rows"]),
+        f"--preset {record['preset']}",
+        "--seeds " + ",".join(map(str, record["seeds"])),
+        "--modes " + ",".join(record["modes"]),
+    ]
+    if record.get("steps") is not None:
+        parts.append(f"--steps {record['steps']}")
+    if record.get("closed_loop_trials_per_object"):
+        parts.append(f"--closed-loop-trials {record['closed_loop_trials_per_object']}")
+    return " ".join(parts)
+
+
+def policy_sweep_section(sweep_dir: Path) -> list[str]:
+    """A policy setting chosen on validation (experiments/policy_sweep.py): its table rendered
+    from the sweep's sweep.json, with the command and where it ran."""
+    from experiments.policy_sweep import table_markdown
+
+    record = read_json(sweep_dir / "sweep.json")
+    where = record.get("device", {}).get("label", "unknown device")
+    return [
+        f"## Policy setting `{record['field']}` ({sweep_dir.name})",
+        "",
+        (
+            f"`{policy_sweep_command(record)}` ({where}, finished {record['finished']}; "
+            f"{record['n_train']} training and {record['n_val']} validation demonstrations; "
+            f"{record['wall_s'] / 60:.0f} min; figure `sweep.png` in its record "
+            f"`{sweep_dir.name}`)."
+        ),
+        "",
+        table_markdown(record["field"], record, record["modes"]).rstrip("\n"),
+        "",
+    ]
+
+
 def build(
     run_dirs: list[Path],
     argv_text: str,
     notes: str | None = None,
     grasping: list[Path] | None = None,
+    policy_sweeps: list[Path] | None = None,
 ) -> str:
     lines = [
         "# Results",
@@ -670,6 +714,10 @@ def build(
         lines += ["", "# The grasping policy (Sec. V-B)", ""]
         for d in grasping:
             lines += grasping_section(d)
+    if policy_sweeps:
+        lines += ["", "# Policy settings chosen on validation demonstrations", ""]
+        for d in policy_sweeps:
+            lines += policy_sweep_section(d)
     lines += ["", "# Runs", "", "Every current run, in the order given on the command line.", ""]
     for d, results, config in finished:
         if d not in old:
@@ -727,6 +775,13 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="finished experiments/grasping.py run folders (their tables get a section)",
     )
+    parser.add_argument(
+        "--policy-sweeps",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="finished experiments/policy_sweep.py folders (with sweep.json; a section each)",
+    )
     args = parser.parse_args(argv)
     runs = args.runs
     if args.archive:
@@ -737,9 +792,15 @@ def main(argv: list[str] | None = None) -> int:
         + (f" --out {args.out}" if args.out != Path("RESULTS.md") else "")
         + (f" --notes {args.notes}" if args.notes else "")
         + (f" --readme {args.readme}" if args.readme else "")
-        + (" --grasping " + " ".join(map(str, args.grasping)) if args.grasping else ""),
+        + (" --grasping " + " ".join(map(str, args.grasping)) if args.grasping else "")
+        + (
+            " --policy-sweeps " + " ".join(map(str, args.policy_sweeps))
+            if args.policy_sweeps
+            else ""
+        ),
         notes=args.notes.read_text() if args.notes else None,
         grasping=args.grasping,
+        policy_sweeps=args.policy_sweeps,
     )
     write_text(args.out, text)
     if args.readme:

@@ -35,7 +35,10 @@ def test_results_md_is_the_generators_output_for_its_own_command():
     notes = (ROOT / options["--notes"][0]).read_text() if "--notes" in options else None
     # The line after the title holds the generation time, the only part that differs.
     grasping = [ROOT / g for g in options["--grasping"]] if "--grasping" in options else None
-    built = results_md.build(runs, "", notes=notes, grasping=grasping).splitlines()[3:]
+    sweeps = options.get("--policy-sweeps")
+    sweeps = [ROOT / d for d in sweeps] if sweeps else None
+    built = results_md.build(runs, "", notes=notes, grasping=grasping, policy_sweeps=sweeps)
+    built = built.splitlines()[3:]
     assert built == (ROOT / "RESULTS.md").read_text().splitlines()[3:]
 
 
@@ -164,3 +167,29 @@ def test_the_summary_keeps_the_row_of_more_seeds_over_a_later_one_of_fewer(tmp_p
     for row in res2["rows"]:
         row["n_seeds"] = 3
     assert pick([(three, res3), (later, res2)]) == later
+
+
+def test_a_policy_sweep_gets_its_table_and_the_command_that_reproduces_it(tmp_path):
+    rows = [
+        {"value": v, "scores": {"ensemble": [s]}, "mean": {"ensemble": s}, "train_s": 60.0,
+         "closed_loop": {"n": 80, "clean": c, "clean_low": c - 0.1, "clean_high": c + 0.1}}
+        for v, s, c in ((10, 0.125, 0.5), (30, 0.25, 0.625))
+    ]  # fmt: skip
+    record = {
+        "rows": rows, "field": "chunk", "modes": ["ensemble"], "preset": "cpu", "seeds": [0],
+        "steps": None, "data": {"dir_name": "robot-default"}, "n_train": 57, "n_val": 14,
+        "closed_loop_trials_per_object": 2, "device": {"label": "CPU: 2 cores"},
+        "finished": "2026-12-25", "wall_s": 600.0,
+        "choice": {"value": 10, "mode": "ensemble", "score": 0.125},
+        "closed_loop_choice": {"value": 30, **rows[1]["closed_loop"]},
+    }  # fmt: skip
+    sweep = tmp_path / "policy-sweep-chunk"
+    sweep.mkdir()
+    (sweep / "sweep.json").write_text(json.dumps(record))
+    text = "\n".join(results_md.policy_sweep_section(sweep))
+    assert (
+        "`python experiments/policy_sweep.py --data robot-default --field chunk --values 10,30 "
+        "--preset cpu --seeds 0 --modes ensemble --closed-loop-trials 2`" in text
+    )
+    assert "| 10 | 0.1250 | 0.500 [0.400, 0.600] of 80 | 60 |" in text
+    assert "chunk = 10, execution ensemble (0.1250)" in text and "chunk = 30 (0.625" in text
