@@ -119,13 +119,22 @@ def mean_over_seeds(per_object: Mapping[str, Mapping[int, Mapping]], metric: str
     }
 
 
-def paired_difference(first: Mapping[str, float], second: Mapping[str, float], metric: str):
+def paired_difference(
+    first: Mapping[str, float],
+    second: Mapping[str, float],
+    metric: str,
+    higher_is_better: bool | None = None,
+):
     """The per-object differences first - second of one metric: mean, 95% t interval, counts.
 
     Both rows must score the same objects. The interval is NaN with fewer than two objects.
+    higher_is_better: the metric's direction, for a metric outside the predictor's tables (a
+    grasp success rate); None reads it from HIGHER_IS_BETTER.
     """
-    if metric not in HIGHER_IS_BETTER:
-        raise ValueError(f"metric={metric!r}, expected one of {sorted(HIGHER_IS_BETTER)}")
+    if higher_is_better is None:
+        if metric not in HIGHER_IS_BETTER:
+            raise ValueError(f"metric={metric!r}, expected one of {sorted(HIGHER_IS_BETTER)}")
+        higher_is_better = HIGHER_IS_BETTER[metric]
     if set(first) != set(second):
         only_a, only_b = sorted(set(first) - set(second)), sorted(set(second) - set(first))
         raise ValueError(
@@ -141,8 +150,8 @@ def paired_difference(first: Mapping[str, float], second: Mapping[str, float], m
     if n >= 2:
         half = stats.t.ppf(0.5 + CONFIDENCE / 2, n - 1) * d.std(ddof=1) / math.sqrt(n)
         low, high = mean - float(half), mean + float(half)
-    wins = d > 0 if HIGHER_IS_BETTER[metric] else d < 0
-    losses = d < 0 if HIGHER_IS_BETTER[metric] else d > 0
+    wins = d > 0 if higher_is_better else d < 0
+    losses = d < 0 if higher_is_better else d > 0
     return {
         "metric": metric,
         "objects": n,

@@ -100,18 +100,27 @@ def sweep(
     best = min(((r["mean"][m], r["value"], m) for r in rows for m in modes), key=lambda x: x[0])
     result = {"rows": rows, "choice": {"value": best[1], "mode": best[2], "score": best[0]}}
     if closed_loop is not None:
+        from experiments.paired import paired_difference
+
         # ties: the lower offline score
         top = max(rows, key=lambda r: (r["closed_loop"]["clean"], -min(r["mean"].values())))
-        result["closed_loop_choice"] = {"value": top["value"], **top["closed_loop"]}
+        result["closed_loop_choice"] = {"value": top["value"], "clean": top["closed_loop"]["clean"]}
+        for r in rows:
+            if r is not top:  # same scenes for every value: paired per object
+                r["closed_loop"]["choice_minus_this"] = paired_difference(
+                    top["closed_loop"]["per_object"], r["closed_loop"]["per_object"],
+                    "clean_success", higher_is_better=True,
+                )  # fmt: skip
     return result
 
 
 def closed_loop_rates(options: Options, episodes, trials_per_object: int, log):
-    """`(trained, folder) -> {"n", "clean", "clean_low", "clean_high", "over_force",
-    "failure"}`: ours told the true properties grasps every ID object `trials_per_object` times
+    """`(trained, folder) -> {"n", "clean", "clean_low", "clean_high", "over_force", "failure",
+    "per_object"}`: ours told the true properties grasps every ID object `trials_per_object` times
     on validation scenes (`grasping_run.VAL_SCENES_SEED`: other placements and approaches than
     the reported trials'; the OOD objects, test objects only, are left out), every seed pooled;
-    the clean-success rate with its Wilson 95 % interval. The trials are kept in
+    the clean-success rate with its Wilson 95 % interval, and each object's (for paired
+    differences between values, which grasp the same scenes). The trials are kept in
     FOLDER/trials_gt_scenesSEED.json (resumable)."""
     from experiments import grasping_run
     from vitacphys_jax.policy import grasp_metrics
@@ -129,8 +138,10 @@ def closed_loop_rates(options: Options, episodes, trials_per_object: int, log):
         raw = grasping_run.evaluate(
             opts, folder.name, "gt", trained, episodes, specs, ids, hold_s, log
         )
-        outcome = grasping_run.flatten_trials(raw)["outcome"]
+        flat = grasping_run.flatten_trials(raw)
+        outcome, objects = flat["outcome"], flat["object_id"]
         r = grasp_metrics.outcome_rates(outcome)["all"]
+        clean = outcome == grasp_metrics.CLEAN
         return {
             "n": r.n,
             "clean": r.clean.rate,
@@ -138,6 +149,7 @@ def closed_loop_rates(options: Options, episodes, trials_per_object: int, log):
             "clean_high": r.clean.high,
             "over_force": r.over_force.rate,
             "failure": r.failure.rate,
+            "per_object": {o: float(clean[objects == o].mean()) for o in sorted(set(objects))},
         }
 
     return rates
@@ -146,8 +158,11 @@ def closed_loop_rates(options: Options, episodes, trials_per_object: int, log):
 def table_markdown(field: str, result: dict, modes: list[str]) -> str:
     closed = "closed_loop_choice" in result
     head = f"| {field} | " + " | ".join(f"{m} (val L1)" for m in modes)
-    head += " | clean success, validation scenes (95 % CI) |" if closed else " |"
-    lines = [head + " train s |", "|---:|" + "---:|" * (len(modes) + 1 + closed)]
+    if closed:
+        head += " | clean success, validation scenes (95 % CI) | choice minus this (paired) |"
+    else:
+        head += " |"
+    lines = [head + " train s |", "|---:|" + "---:|" * (len(modes) + 1 + 2 * closed)]
     for r in result["rows"]:
         cells = []
         for m in modes:
@@ -158,6 +173,13 @@ def table_markdown(field: str, result: dict, modes: list[str]) -> str:
             c = r["closed_loop"]
             cells.append(
                 f"{c['clean']:.3f} [{c['clean_low']:.3f}, {c['clean_high']:.3f}] of {c['n']}"
+            )
+            d = c.get("choice_minus_this")
+            cells.append(
+                f"{d['mean']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}] over {d['objects']} "
+                f"objects{', resolved' if d['resolved'] else ''}"
+                if d
+                else "(the choice)"
             )
         lines.append(f"| {r['value']} | " + " | ".join(cells) + f" | {r['train_s']:.0f} |")
     c = result["choice"]
@@ -174,8 +196,9 @@ def table_markdown(field: str, result: dict, modes: list[str]) -> str:
             "",
             (
                 f"Closed loop on validation scenes (highest clean success): {field} = "
-                f"{c['value']} ({c['clean']:.3f}, 95 % CI [{c['clean_low']:.3f}, "
-                f"{c['clean_high']:.3f}])."
+                f"{c['value']} ({c['clean']:.3f}). Paired differences: per object, the choice's "
+                "clean-success fraction minus the value's on the same scenes, mean and 95 % "
+                "Student t interval over objects."
             ),
         ]
     return "\n".join(lines) + "\n"

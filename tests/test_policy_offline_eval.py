@@ -122,13 +122,23 @@ def test_a_sweep_trains_each_value_and_chooses_the_lowest_validation_score(setup
         folders.append(folder.name)
         clean = 0.25 * trained["config"].chunk
         low, high = clean - 0.1, clean + 0.1
-        return {"n": 8, "clean": clean, "clean_low": low, "clean_high": high}
+        per_object = {"a": clean, "b": clean - 0.5, "c": clean + 0.5}
+        return {
+            "n": 8,
+            "clean": clean,
+            "clean_low": low,
+            "clean_high": high,
+            "per_object": per_object,
+        }
 
     result = policy_sweep.sweep(
         options, "chunk", ["2", "4"], modes, data, data, "fp", print, closed_loop
     )
     assert folders == ["chunk-2", "chunk-4"]  # each value's own trained policy, in its folder
     assert result["closed_loop_choice"]["value"] == 4 and result["rows"][1]["closed_loop"]["n"] == 8
+    paired = result["rows"][0]["closed_loop"]["choice_minus_this"]  # chunk 4's scenes minus 2's
+    assert (paired["mean"], paired["objects"], paired["favours_first"]) == (0.5, 3, 3)
+    assert "choice_minus_this" not in result["rows"][1]["closed_loop"]
     assert [r["value"] for r in result["rows"]] == [2, 4]
     for r in result["rows"]:
         assert set(r["scores"]) == set(modes) and all(len(s) == 2 for s in r["scores"].values())
@@ -137,7 +147,9 @@ def test_a_sweep_trains_each_value_and_chooses_the_lowest_validation_score(setup
     best = min((r["mean"][m], r["value"], m) for r in result["rows"] for m in modes)
     assert (result["choice"]["value"], result["choice"]["mode"]) == best[1:]
     table = policy_sweep.table_markdown("chunk", result, modes)
-    assert "| 2 |" in table and "0.500 [0.400, 0.600] of 8" in table
+    assert (
+        "| 2 |" in table and "0.500 [0.400, 0.600] of 8 | +0.500 [+0.500, +0.500] over 3" in table
+    )
     assert "Closed loop on validation scenes (highest clean success): chunk = 4" in table
     policy_sweep.plot("chunk", result, modes, tmp_path / "sweep.png")
     assert (tmp_path / "sweep.png").stat().st_size > 0

@@ -175,13 +175,16 @@ def test_a_policy_sweep_gets_its_table_and_the_command_that_reproduces_it(tmp_pa
          "closed_loop": {"n": 80, "clean": c, "clean_low": c - 0.1, "clean_high": c + 0.1}}
         for v, s, c in ((10, 0.125, 0.5), (30, 0.25, 0.625))
     ]  # fmt: skip
+    rows[0]["closed_loop"]["choice_minus_this"] = {
+        "mean": 0.125, "low": 0.03, "high": 0.22, "objects": 40, "resolved": True,
+    }  # fmt: skip
     record = {
         "rows": rows, "field": "chunk", "modes": ["ensemble"], "preset": "cpu", "seeds": [0],
         "steps": None, "data": {"dir_name": "robot-default"}, "n_train": 57, "n_val": 14,
         "closed_loop_trials_per_object": 2, "device": {"label": "CPU: 2 cores"},
         "finished": "2026-12-25", "wall_s": 600.0,
         "choice": {"value": 10, "mode": "ensemble", "score": 0.125},
-        "closed_loop_choice": {"value": 30, **rows[1]["closed_loop"]},
+        "closed_loop_choice": {"value": 30, "clean": 0.625},
     }  # fmt: skip
     sweep = tmp_path / "policy-sweep-chunk"
     sweep.mkdir()
@@ -191,5 +194,9 @@ def test_a_policy_sweep_gets_its_table_and_the_command_that_reproduces_it(tmp_pa
         "`python experiments/policy_sweep.py --data robot-default --field chunk --values 10,30 "
         "--preset cpu --seeds 0 --modes ensemble --closed-loop-trials 2`" in text
     )
-    assert "| 10 | 0.1250 | 0.500 [0.400, 0.600] of 80 | 60 |" in text
+    assert (
+        "| 10 | 0.1250 | 0.500 [0.400, 0.600] of 80 | +0.125 [+0.030, +0.220] over 40 objects, "
+        "resolved | 60 |" in text
+    )
+    assert "| 30 | 0.2500 | 0.625 [0.525, 0.725] of 80 | (the choice) | 60 |" in text
     assert "chunk = 10, execution ensemble (0.1250)" in text and "chunk = 30 (0.625" in text
