@@ -669,8 +669,7 @@ def policy_sweep_section(sweep_dir: Path) -> list[str]:
         (
             f"`{policy_sweep_command(record)}` ({where}, finished {record['finished']}; "
             f"{record['n_train']} training and {record['n_val']} validation demonstrations; "
-            f"{record['wall_s'] / 60:.0f} min; figure `sweep.png` in its record "
-            f"`{sweep_dir.name}`)."
+            f"figure `sweep.png` in its record `{sweep_dir.name}`)."
         ),
         "",
         table_markdown(record["field"], record, record["modes"]).rstrip("\n"),

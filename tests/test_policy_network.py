@@ -265,7 +265,7 @@ def test_configs_validate():
     with pytest.raises(ValueError, match="unknown policy preset"):
         policy_preset("huge")
     cpu, paper = policy_preset("cpu"), policy_preset("paper")
-    assert (cpu.d_model, cpu.chunk, cpu.backbone_blocks) == (128, 30, (1, 1, 1, 1))
+    assert (cpu.d_model, cpu.chunk, cpu.backbone_blocks) == (128, 10, (1, 1, 1, 1))
     assert (paper.d_model, paper.ffn_dim, paper.dropout, paper.latent_dim) == (512, 3200, 0.1, 32)
     assert paper.dec_layer_used == "last" and paper.unknown_encoding == "token"
     assert policy_train_preset("paper").sigmas == (0.5, 1.0, 0.5)

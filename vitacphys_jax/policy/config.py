@@ -8,7 +8,8 @@ ground-truth property indices. Presets:
   4 CVAE-encoder layers, latent 32, ResNet-18) with chunk 30 (1 s at 30 Hz; the paper gives no
   chunk) and the last decoder layer's output (as the paper states; see `dec_layer_used`).
 - `cpu`: the same structure at d 128 with a narrow one-block-per-stage ResNet on the frame
-  pooled to 45x80 (1,500 steps of batch 16 train in about 8 min per method on 2 CPU cores).
+  pooled to 45x80, and chunk 10 (chosen in closed loop on validation scenes; 1,500 steps of
+  batch 16 train in about 5 to 8 min per method on 2 CPU cores).
 - `tiny`: for tests (compiles and runs a step in seconds on the CPU).
 
 Use `policy_preset(name, **overrides)` / `policy_train_preset(name, **overrides)`.
@@ -260,6 +261,9 @@ POLICY_PRESETS: dict[str, PolicyConfig] = {
         backbone_blocks=(1, 1, 1, 1),
         # 45x80: the backbone's cost on 2 CPU cores falls by about 4x; a 2x3 map of 6 tokens.
         image_downscale=2,
+        # Chosen on validation scenes (results/policy-sweep-chunk-cpu, docs/policy.md): chunk
+        # 10 grasped cleanly more often than 30 (paired over 40 objects) and 60.
+        chunk=10,
     ),
     # Sized for compile time (XLA's grows with the number of layers, and the tests compile the
     # train step): one layer of each transformer, one ResNet stage of one block on the frame
