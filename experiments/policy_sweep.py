@@ -75,9 +75,10 @@ def sweep(
         model, train = field_overrides(field, value)
         value = next(iter({**model, **train}.values()))  # as the config holds it
         log(f"{field} = {value}: training ours")
+        folder = options.out / f"{field}-{value}"
         trained = train_method(
             options, options.preset, "phys", data, val, data_fp, log,
-            folder=options.out / f"{field}-{value}", model=model, train=train,
+            folder=folder, model=model, train=train,
         )  # fmt: skip
         scores = {}
         for mode, execution in executions(modes).items():
@@ -95,7 +96,7 @@ def sweep(
         )
         log(f"  validation executed-action L1: {rows[-1]['mean']}")
         if closed_loop is not None:
-            rows[-1]["closed_loop"] = closed_loop(trained, options.out / f"{field}-{value}")
+            rows[-1]["closed_loop"] = closed_loop(trained, folder)
             log(f"  validation scenes, closed loop: {rows[-1]['closed_loop']}")
     best = min(((r["mean"][m], r["value"], m) for r in rows for m in modes), key=lambda x: x[0])
     result = {"rows": rows, "choice": {"value": best[1], "mode": best[2], "score": best[0]}}

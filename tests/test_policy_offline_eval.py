@@ -176,3 +176,40 @@ def test_validation_scenes_are_other_trials_than_the_reported_ones():
     assert not data(test_keys) & data(val_keys) and len(data(val_keys)) == len(plan)
     again = grasping_run.trial_plan(ids, 2, grasping_run.VAL_SCENES_SEED)[1]
     assert data(again) == data(val_keys)
+
+
+def test_closed_loop_rates_grasp_the_id_objects_on_validation_scenes(monkeypatch, tmp_path):
+    from types import SimpleNamespace
+
+    from experiments import grasping_run, policy_sweep
+
+    objects = SimpleNamespace(object_id=["cup", "ood_cup", "box"], is_ood=lambda o: "ood" in o)
+    episodes = SimpleNamespace(objects=objects, length=np.array([90, 120]))
+    calls = []
+
+    def evaluate(opts, method, condition, trained, eps, specs, ids, hold_s, log):
+        calls.append((opts.out, opts.eval_seed, opts.trials_per_object, method, condition, ids))
+        # cup: clean, over-force; box: clean, clean, failure (codes 0, 1, 2)
+        return {"batches": [{"seed": 0, "object_id": ["cup", "cup", "box", "box", "box"],
+                             "outcome": [0, 1, 0, 0, 2]}]}  # fmt: skip
+
+    monkeypatch.setattr(grasping_run, "object_specs", lambda eps: {})
+    monkeypatch.setattr(grasping_run, "evaluate", evaluate)
+    options = grasping_run.Options(
+        data=tmp_path, preset="tiny", out=tmp_path / "sweep", methods=("phys",), seeds=[0],
+        trials_per_object=None, steps=4, max_objects=None, hold_s=None, batch=None,
+        resume=False, progress=False,
+    )  # fmt: skip
+    rates = policy_sweep.closed_loop_rates(options, episodes, 3, print)
+    got = rates({"config": None}, tmp_path / "sweep" / "chunk-10")
+    assert calls == [
+        (tmp_path / "sweep", grasping_run.VAL_SCENES_SEED, 3, "chunk-10", "gt", ["cup", "box"])
+    ]
+    # Wilson 95 % interval of 3 clean of 5 by hand: (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2))
+    # / (1 + z^2/n)
+    z, n, p = 1.959963984540054, 5, 0.6
+    centre, half = p + z * z / (2 * n), z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    want_low, want_high = (centre - half) / (1 + z * z / n), (centre + half) / (1 + z * z / n)
+    assert (got["n"], got["clean"], got["over_force"], got["failure"]) == (5, 0.6, 0.2, 0.2)
+    np.testing.assert_allclose([got["clean_low"], got["clean_high"]], [want_low, want_high])
+    assert got["per_object"] == {"box": 2 / 3, "cup": 0.5}
